@@ -1,0 +1,61 @@
+cmake_minimum_required(VERSION 3.25)
+project(pwmerge VERSION 0.1.0 LANGUAGES CXX
+        DESCRIPTION "Model-merging toolkit and checkpoint compiler for LoRA expert banks")
+
+set(PWMERGE_MASTER_PROJECT OFF)
+if(CMAKE_SOURCE_DIR STREQUAL PROJECT_SOURCE_DIR)
+  set(PWMERGE_MASTER_PROJECT ON)
+endif()
+
+option(PWMERGE_TESTS "pwmerge: build the test suite" ${PWMERGE_MASTER_PROJECT})
+option(PWMERGE_BENCH "pwmerge: build the benchmarks" ${PWMERGE_MASTER_PROJECT})
+option(PWMERGE_FUZZ "pwmerge: build libFuzzer targets (needs clang)" OFF)
+option(PWMERGE_WERROR "pwmerge: treat warnings as errors" OFF)
+option(PWMERGE_NATIVE "pwmerge: optimise for this CPU (-march=native); outputs may then differ in the last bit between machines" OFF)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3.11 REQUIRED CONFIG)
+find_package(CLI11 REQUIRED CONFIG)
+find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+find_package(Threads REQUIRED)
+find_package(SuiteSparse REQUIRED)
+find_package(LCM REQUIRED)
+
+include(PwmergeWarnings)
+
+# Flags shared by pwmerge's own targets.
+add_library(pwmerge_flags INTERFACE)
+target_compile_features(pwmerge_flags INTERFACE cxx_std_20)
+target_compile_definitions(pwmerge_flags INTERFACE $<$<CONFIG:Debug>:_GLIBCXX_ASSERTIONS>)
+# Eigen's MPL2-only subset keeps its LGPL parts out of the build.
+target_compile_definitions(pwmerge_flags INTERFACE EIGEN_MPL2_ONLY)
+if(PWMERGE_NATIVE)
+  target_compile_options(pwmerge_flags INTERFACE -march=native)
+endif()
+target_link_libraries(pwmerge_flags INTERFACE pwmerge_warnings)
+
+execute_process(COMMAND git -C ${PROJECT_SOURCE_DIR} rev-parse --short=12 HEAD
+                OUTPUT_VARIABLE PWMERGE_GIT_COMMIT OUTPUT_STRIP_TRAILING_WHITESPACE
+                ERROR_QUIET RESULT_VARIABLE _git_rc)
+if(NOT _git_rc EQUAL 0)
+  set(PWMERGE_GIT_COMMIT "unknown")
+endif()
+
+add_subdirectory(formats)
+add_subdirectory(libmerge)
+add_subdirectory(cli)
+
+if(PWMERGE_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(PWMERGE_BENCH)
+  add_subdirectory(bench)
+endif()

@@ -1,0 +1,11 @@
+# pwmerge_warnings: an INTERFACE target carrying the warning flags for pwmerge's own targets only
+# (never global flags, so dependencies and generated code are not affected).
+add_library(pwmerge_warnings INTERFACE)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(pwmerge_warnings INTERFACE
+    -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor -Wcast-align -Woverloaded-virtual
+    -Wnull-dereference -Wimplicit-fallthrough)
+  if(PWMERGE_WERROR)
+    target_compile_options(pwmerge_warnings INTERFACE -Werror)
+  endif()
+endif()

@@ -1,0 +1,20 @@
+# formats: bytes <-> tensors. Knows nothing about merging.
+add_library(pwmerge_formats
+  src/error.cpp
+  src/dtype.cpp
+  src/json.cpp
+  src/mapped_file.cpp
+  src/output.cpp
+  src/safetensors.cpp
+  src/safetensors_writer.cpp
+  src/checkpoint.cpp
+  src/peft.cpp
+  src/gr00t_metadata.cpp
+  src/sha256.cpp)
+add_library(pwmerge::formats ALIAS pwmerge_formats)
+target_include_directories(pwmerge_formats PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(pwmerge_formats
+  PUBLIC nlohmann_json::nlohmann_json
+  PRIVATE pwmerge_flags OpenSSL::Crypto)
+target_compile_features(pwmerge_formats PUBLIC cxx_std_20)

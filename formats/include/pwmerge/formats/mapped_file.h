@@ -1,0 +1,42 @@
+// pwmerge/formats/mapped_file.h — a read-only memory map of a whole file.
+//
+// Contract
+//  * open() maps the file PROT_READ / MAP_PRIVATE after opening it O_RDONLY: pwmerge never
+//    modifies its inputs. An empty file is valid and yields an empty span.
+//  * The mapping is owned by the MappedFile and shared through std::shared_ptr: every view
+//    handed out (spans into bytes()) must be kept together with the shared_ptr that owns it.
+//  * Throws pwmerge::Error (kIo) naming the path and the errno text on failure.
+#pragma once
+
+#include <cstddef>
+#include <memory>
+#include <span>
+#include <string>
+
+namespace pwmerge {
+
+class MappedFile {
+ public:
+  static std::shared_ptr<const MappedFile> open(const std::string& path);
+  ~MappedFile();
+  MappedFile(const MappedFile&) = delete;
+  MappedFile& operator=(const MappedFile&) = delete;
+
+  std::span<const std::byte> bytes() const { return {data_, size_}; }
+  std::size_t size() const { return size_; }
+  const std::string& path() const { return path_; }
+
+  // Hint the kernel that [offset, offset+length) will be read soon, sequentially.
+  void advise_sequential(std::size_t offset, std::size_t length) const;
+
+ private:
+  MappedFile(std::string path, const std::byte* data, std::size_t size);
+  std::string path_;
+  const std::byte* data_;
+  std::size_t size_;
+};
+
+// Reads a small whole file (a JSON side file) into memory, refusing files above `max_bytes`.
+std::string read_small_file(const std::string& path, std::size_t max_bytes);
+
+}  // namespace pwmerge

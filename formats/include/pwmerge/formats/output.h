@@ -1,0 +1,72 @@
+// pwmerge/formats/output.h — files and folders that appear atomically or not at all.
+//
+// Contract
+//  * OutputFile writes a new file with checked writes (short writes retried, errors thrown as
+//    kIo naming the path), and fsyncs it in finish(). A file not finished is removed by the
+//    destructor.
+//  * StagedDirectory stages a whole output folder in a hidden sibling of the destination
+//    (same filesystem, so the final rename is atomic). commit() fsyncs every staged folder and
+//    renames the stage into place; with `overwrite`, an existing destination is swapped out
+//    atomically (renameat2 RENAME_EXCHANGE) and then deleted. Without commit() the destructor
+//    deletes the stage: an interrupted or failed run leaves the destination as it was.
+//  * The constructor refuses an existing destination unless `overwrite` (kUsage).
+#pragma once
+
+#include <cstdint>
+#include <span>
+#include <string>
+
+namespace pwmerge {
+
+class OutputFile {
+ public:
+  explicit OutputFile(std::string path);
+  ~OutputFile();
+  OutputFile(const OutputFile&) = delete;
+  OutputFile& operator=(const OutputFile&) = delete;
+
+  void write(std::span<const std::byte> bytes);
+  void write(std::string_view text);
+  // Appends `length` bytes of the file at `source_path` from `offset` (kernel copy where possible).
+  void append_from_file(const std::string& source_path, std::uint64_t offset, std::uint64_t length);
+  std::uint64_t bytes_written() const { return written_; }
+  // Flushes, fsyncs and closes. Required for the file to survive.
+  void finish();
+  const std::string& path() const { return path_; }
+
+ private:
+  void flush_buffer();
+  std::string path_;
+  int fd_ = -1;
+  std::uint64_t written_ = 0;
+  std::string buffer_;
+  bool finished_ = false;
+};
+
+// Writes `text` as a complete file (OutputFile + finish).
+void write_text_file(const std::string& path, std::string_view text);
+// Copies a whole file byte for byte (copy_file_range, so a reflink or in-kernel copy where the
+// filesystem supports it), then fsyncs the copy.
+void copy_file_verbatim(const std::string& source, const std::string& destination);
+
+class StagedDirectory {
+ public:
+  StagedDirectory(std::string destination, bool overwrite);
+  ~StagedDirectory();
+  StagedDirectory(const StagedDirectory&) = delete;
+  StagedDirectory& operator=(const StagedDirectory&) = delete;
+
+  const std::string& destination() const { return destination_; }
+  const std::string& staging() const { return staging_; }
+  // Path inside the stage for `relative`; creates the parent folders.
+  std::string path_for(const std::string& relative);
+  void commit();
+
+ private:
+  std::string destination_;
+  std::string staging_;
+  bool overwrite_;
+  bool committed_ = false;
+};
+
+}  // namespace pwmerge

@@ -1,0 +1,81 @@
+#include <pwmerge/formats/mapped_file.h>
+
+#include <pwmerge/error.h>
+
+#include <cerrno>
+#include <cstring>
+#include <fcntl.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+namespace pwmerge {
+namespace {
+
+struct Fd {
+  int fd = -1;
+  ~Fd() {
+    if (fd >= 0) ::close(fd);
+  }
+};
+
+std::string errno_text() { return std::strerror(errno); }
+
+}  // namespace
+
+MappedFile::MappedFile(std::string path, const std::byte* data, std::size_t size)
+    : path_(std::move(path)), data_(data), size_(size) {}
+
+MappedFile::~MappedFile() {
+  if (size_ > 0) ::munmap(const_cast<std::byte*>(data_), size_);
+}
+
+std::shared_ptr<const MappedFile> MappedFile::open(const std::string& path) {
+  Fd file;
+  file.fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (file.fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open for reading: " + errno_text());
+  struct stat st {};
+  if (::fstat(file.fd, &st) != 0) throw_error(ErrorCategory::kIo, path, "cannot stat: " + errno_text());
+  if (!S_ISREG(st.st_mode)) throw_error(ErrorCategory::kIo, path, "is not a regular file");
+  const auto size = static_cast<std::size_t>(st.st_size);
+  const std::byte* data = nullptr;
+  if (size > 0) {
+    void* p = ::mmap(nullptr, size, PROT_READ, MAP_PRIVATE, file.fd, 0);
+    if (p == MAP_FAILED) throw_error(ErrorCategory::kIo, path, "cannot mmap " + std::to_string(size) + " bytes: " + errno_text());
+    data = static_cast<const std::byte*>(p);
+  }
+  return std::shared_ptr<const MappedFile>(new MappedFile(path, data, size));
+}
+
+void MappedFile::advise_sequential(std::size_t offset, std::size_t length) const {
+  if (size_ == 0 || offset >= size_) return;
+  const std::size_t page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
+  const std::size_t begin = offset / page * page;
+  const std::size_t end = std::min(size_, offset + length);
+  ::madvise(const_cast<std::byte*>(data_) + begin, end - begin, MADV_WILLNEED);
+}
+
+std::string read_small_file(const std::string& path, std::size_t max_bytes) {
+  Fd file;
+  file.fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (file.fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open for reading: " + errno_text());
+  struct stat st {};
+  if (::fstat(file.fd, &st) != 0) throw_error(ErrorCategory::kIo, path, "cannot stat: " + errno_text());
+  if (!S_ISREG(st.st_mode)) throw_error(ErrorCategory::kIo, path, "is not a regular file");
+  if (static_cast<std::uint64_t>(st.st_size) > max_bytes)
+    throw_error(ErrorCategory::kFormat, path,
+                "file is " + std::to_string(st.st_size) + " bytes, more than the limit of " +
+                    std::to_string(max_bytes));
+  std::string text(static_cast<std::size_t>(st.st_size), '\0');
+  std::size_t done = 0;
+  while (done < text.size()) {
+    const ssize_t n = ::read(file.fd, text.data() + done, text.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) throw_error(ErrorCategory::kIo, path, "read failed: " + errno_text());
+    if (n == 0) throw_error(ErrorCategory::kIo, path, "file shrank while reading");
+    done += static_cast<std::size_t>(n);
+  }
+  return text;
+}
+
+}  // namespace pwmerge

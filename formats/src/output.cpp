@@ -1,0 +1,206 @@
+#include <pwmerge/formats/output.h>
+
+#include <pwmerge/error.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <vector>
+#include <fcntl.h>
+#include <stdlib.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+namespace pwmerge {
+namespace fs = std::filesystem;
+namespace {
+
+constexpr std::size_t kBufferBytes = 1 << 20;
+
+std::string errno_text() { return std::strerror(errno); }
+
+void write_all(int fd, const std::byte* data, std::size_t size, const std::string& path) {
+  while (size > 0) {
+    const ssize_t n = ::write(fd, data, size);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) throw_error(ErrorCategory::kIo, path, "write failed: " + errno_text());
+    data += n;
+    size -= static_cast<std::size_t>(n);
+  }
+}
+
+void fsync_path(const std::string& path, bool directory) {
+  const int fd = ::open(path.c_str(), (directory ? O_RDONLY | O_DIRECTORY : O_RDONLY) | O_CLOEXEC);
+  if (fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open to sync: " + errno_text());
+  const int rc = ::fsync(fd);
+  const int saved = errno;
+  ::close(fd);
+  if (rc != 0) {
+    errno = saved;
+    throw_error(ErrorCategory::kIo, path, "fsync failed: " + errno_text());
+  }
+}
+
+}  // namespace
+
+OutputFile::OutputFile(std::string path) : path_(std::move(path)) {
+  fd_ = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  if (fd_ < 0) throw_error(ErrorCategory::kIo, path_, "cannot create: " + errno_text());
+  buffer_.reserve(kBufferBytes);
+}
+
+OutputFile::~OutputFile() {
+  if (fd_ >= 0) ::close(fd_);
+  if (!finished_) ::unlink(path_.c_str());
+}
+
+void OutputFile::flush_buffer() {
+  write_all(fd_, reinterpret_cast<const std::byte*>(buffer_.data()), buffer_.size(), path_);
+  buffer_.clear();
+}
+
+void OutputFile::write(std::span<const std::byte> bytes) {
+  PWM_ASSERT(fd_ >= 0);
+  written_ += bytes.size();
+  if (buffer_.size() + bytes.size() <= kBufferBytes) {
+    buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+    return;
+  }
+  flush_buffer();
+  if (bytes.size() >= kBufferBytes) write_all(fd_, bytes.data(), bytes.size(), path_);
+  else buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+}
+
+void OutputFile::write(std::string_view text) {
+  write(std::span<const std::byte>(reinterpret_cast<const std::byte*>(text.data()), text.size()));
+}
+
+void OutputFile::append_from_file(const std::string& source_path, std::uint64_t offset, std::uint64_t length) {
+  PWM_ASSERT(fd_ >= 0);
+  flush_buffer();
+  const int in = ::open(source_path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (in < 0) throw_error(ErrorCategory::kIo, source_path, "cannot open for reading: " + errno_text());
+  auto in_offset = static_cast<off64_t>(offset);
+  std::uint64_t left = length;
+  bool fallback = false;
+  while (left > 0 && !fallback) {
+    const ssize_t n = ::copy_file_range(in, &in_offset, fd_, nullptr, left, 0);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0 && (errno == EXDEV || errno == ENOSYS || errno == EOPNOTSUPP || errno == EINVAL)) {
+      fallback = true;
+      break;
+    }
+    if (n < 0) {
+      const std::string text = errno_text();
+      ::close(in);
+      throw_error(ErrorCategory::kIo, path_, "copy from " + source_path + " failed: " + text);
+    }
+    if (n == 0) {
+      ::close(in);
+      throw_error(ErrorCategory::kIo, source_path, "file ended before byte " + std::to_string(offset + length));
+    }
+    left -= static_cast<std::uint64_t>(n);
+  }
+  std::vector<std::byte> chunk(fallback ? kBufferBytes : 0);
+  while (left > 0) {
+    const ssize_t n = ::pread(in, chunk.data(), std::min<std::uint64_t>(left, chunk.size()), in_offset);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      const std::string text = n < 0 ? errno_text() : "unexpected end of file";
+      ::close(in);
+      throw_error(ErrorCategory::kIo, source_path, "read failed: " + text);
+    }
+    write_all(fd_, chunk.data(), static_cast<std::size_t>(n), path_);
+    in_offset += n;
+    left -= static_cast<std::uint64_t>(n);
+  }
+  ::close(in);
+  written_ += length;
+}
+
+void OutputFile::finish() {
+  PWM_ASSERT(fd_ >= 0);
+  flush_buffer();
+  if (::fsync(fd_) != 0) throw_error(ErrorCategory::kIo, path_, "fsync failed: " + errno_text());
+  if (::close(fd_) != 0) {
+    fd_ = -1;
+    throw_error(ErrorCategory::kIo, path_, "close failed: " + errno_text());
+  }
+  fd_ = -1;
+  finished_ = true;
+}
+
+void write_text_file(const std::string& path, std::string_view text) {
+  OutputFile file(path);
+  file.write(text);
+  file.finish();
+}
+
+void copy_file_verbatim(const std::string& source, const std::string& destination) {
+  std::error_code ec;
+  const auto size = fs::file_size(source, ec);
+  if (ec) throw_error(ErrorCategory::kIo, source, "cannot read size: " + ec.message());
+  OutputFile out(destination);
+  out.append_from_file(source, 0, size);
+  out.finish();
+}
+
+StagedDirectory::StagedDirectory(std::string destination, bool overwrite)
+    : destination_(std::move(destination)), overwrite_(overwrite) {
+  while (destination_.size() > 1 && destination_.back() == '/') destination_.pop_back();
+  std::error_code ec;
+  if (fs::exists(fs::symlink_status(destination_, ec)) && !overwrite_)
+    throw_error(ErrorCategory::kUsage, destination_, "destination exists; pass --force to replace it");
+  const fs::path dest(destination_);
+  fs::path parent = dest.parent_path();
+  if (parent.empty()) parent = ".";
+  if (!fs::is_directory(parent, ec))
+    throw_error(ErrorCategory::kIo, destination_, "parent folder " + parent.string() + " does not exist");
+  std::string pattern = (parent / ("." + dest.filename().string() + ".pwmerge-tmp-XXXXXX")).string();
+  if (::mkdtemp(pattern.data()) == nullptr)
+    throw_error(ErrorCategory::kIo, destination_, "cannot create a staging folder beside it: " + errno_text());
+  staging_ = pattern;
+}
+
+StagedDirectory::~StagedDirectory() {
+  if (!committed_) {
+    std::error_code ec;
+    fs::remove_all(staging_, ec);
+  }
+}
+
+std::string StagedDirectory::path_for(const std::string& relative) {
+  const fs::path p = fs::path(staging_) / relative;
+  std::error_code ec;
+  fs::create_directories(p.parent_path(), ec);
+  if (ec) throw_error(ErrorCategory::kIo, p.parent_path().string(), "cannot create folder: " + ec.message());
+  return p.string();
+}
+
+void StagedDirectory::commit() {
+  PWM_ASSERT(!committed_);
+  // Make the folder entries durable before the rename publishes them.
+  std::vector<std::string> folders{staging_};
+  for (const auto& entry : fs::recursive_directory_iterator(staging_))
+    if (entry.is_directory()) folders.push_back(entry.path().string());
+  for (auto it = folders.rbegin(); it != folders.rend(); ++it) fsync_path(*it, true);
+
+  std::error_code ec;
+  const bool exists = fs::exists(fs::symlink_status(destination_, ec));
+  if (exists) {
+    if (!overwrite_) throw_error(ErrorCategory::kUsage, destination_, "destination appeared while writing; refusing to replace it");
+    if (::renameat2(AT_FDCWD, staging_.c_str(), AT_FDCWD, destination_.c_str(), RENAME_EXCHANGE) != 0)
+      throw_error(ErrorCategory::kIo, destination_, "cannot swap in the new output: " + errno_text());
+    committed_ = true;
+    fs::remove_all(staging_, ec);  // now holds the previous destination
+  } else {
+    if (::renameat2(AT_FDCWD, staging_.c_str(), AT_FDCWD, destination_.c_str(), RENAME_NOREPLACE) != 0)
+      throw_error(ErrorCategory::kIo, destination_, "cannot move the output into place: " + errno_text());
+    committed_ = true;
+  }
+  fs::path parent = fs::path(destination_).parent_path();
+  fsync_path(parent.empty() ? "." : parent.string(), true);
+}
+
+}  // namespace pwmerge

@@ -1,0 +1,358 @@
+#include <pwmerge/formats/peft.h>
+
+#include <pwmerge/error.h>
+#include <pwmerge/formats/mapped_file.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <map>
+#include <regex>
+
+namespace pwmerge {
+namespace fs = std::filesystem;
+namespace {
+
+[[noreturn]] void config_error(const std::string& source, const std::string& field, const std::string& detail) {
+  throw_error(ErrorCategory::kConfig, source, "field '" + field + "' " + detail);
+}
+
+std::regex compile_regex(const std::string& pattern, const std::string& source, const std::string& field) {
+  try {
+    return std::regex(pattern, std::regex::ECMAScript);
+  } catch (const std::regex_error& e) {
+    config_error(source, field, "holds an invalid regular expression '" + pattern + "': " + e.what());
+  }
+}
+
+bool ends_with_segment(std::string_view key, std::string_view name) {
+  if (key == name) return true;
+  return key.size() > name.size() && key.substr(key.size() - name.size()) == name &&
+         key[key.size() - name.size() - 1] == '.';
+}
+
+// PEFT's pattern rule: the regex (.*\.)?(P)$ matched from the start of the key.
+bool pattern_matches(const std::string& pattern, std::string_view key) {
+  const std::regex re("(.*\\.)?(" + pattern + ")$");
+  return std::regex_match(key.begin(), key.end(), re);
+}
+
+ModuleSelector parse_selector(const Json& value, const std::string& source, const std::string& field) {
+  ModuleSelector sel;
+  if (value.is_null()) return sel;
+  if (value.is_string()) {
+    const std::string& s = value.get_ref<const std::string&>();
+    if (s == "all-linear") {
+      sel.kind = ModuleSelector::Kind::kAllLinear;
+      return sel;
+    }
+    compile_regex(s, source, field);
+    sel.kind = ModuleSelector::Kind::kRegex;
+    sel.regex = s;
+    return sel;
+  }
+  if (value.is_array()) {
+    sel.kind = ModuleSelector::Kind::kList;
+    for (const auto& v : value) sel.names.push_back(json_string(v, source, field + "[]"));
+    return sel;
+  }
+  config_error(source, field, "must be a list of module names, a regex string or null, got " + value.dump());
+}
+
+std::optional<std::int64_t> layer_index(std::string_view module, const std::vector<std::string>& patterns) {
+  std::match_results<std::string_view::const_iterator> m;
+  auto try_pattern = [&](const std::string& re_text) -> std::optional<std::int64_t> {
+    const std::regex re(re_text);
+    // PEFT uses re.match (anchored at the start, not at the end).
+    if (std::regex_search(module.begin(), module.end(), m, re, std::regex_constants::match_continuous))
+      return std::stoll(m[1].str());
+    return std::nullopt;
+  };
+  if (patterns.empty()) return try_pattern(R"(.*\.[^.]*\.(\d+)\.)");
+  for (const auto& p : patterns)
+    if (auto idx = try_pattern(".*\\." + p + "\\.(\\d+)\\.")) return idx;
+  return std::nullopt;
+}
+
+bool get_bool(const Json& config, const char* key, const std::string& source) {
+  const auto it = config.find(key);
+  if (it == config.end() || it->is_null()) return false;
+  if (!it->is_boolean()) config_error(source, key, "must be true or false, got " + it->dump());
+  return it->get<bool>();
+}
+
+}  // namespace
+
+bool ModuleSelector::matches(std::string_view module) const {
+  switch (kind) {
+    case Kind::kNone: return false;
+    case Kind::kAllLinear: return true;
+    case Kind::kRegex: {
+      const std::regex re(regex);
+      return std::regex_match(module.begin(), module.end(), re);
+    }
+    case Kind::kList:
+      return std::any_of(names.begin(), names.end(), [&](const std::string& n) { return ends_with_segment(module, n); });
+  }
+  return false;
+}
+
+bool AdapterConfig::targets(std::string_view module) const {
+  if (exclude_modules.matches(module)) return false;
+  if (!target_modules.matches(module)) return false;
+  if (layers_to_transform && target_modules.kind == ModuleSelector::Kind::kList) {
+    const auto idx = layer_index(module, layers_pattern);
+    if (!idx) return false;
+    return std::find(layers_to_transform->begin(), layers_to_transform->end(), *idx) != layers_to_transform->end();
+  }
+  return true;
+}
+
+std::uint64_t AdapterConfig::rank_for(std::string_view module) const {
+  for (const auto& [pattern, rank] : rank_pattern)
+    if (pattern_matches(pattern, module)) return rank;
+  return r;
+}
+
+double AdapterConfig::alpha_for(std::string_view module) const {
+  for (const auto& [pattern, alpha] : alpha_pattern)
+    if (pattern_matches(pattern, module)) return alpha;
+  return lora_alpha;
+}
+
+double AdapterConfig::scale_for(std::string_view module) const {
+  const double rank = static_cast<double>(rank_for(module));
+  const double alpha = alpha_for(module);
+  return use_rslora ? alpha / std::sqrt(rank) : alpha / rank;
+}
+
+bool AdapterConfig::saves_module_of(std::string_view tensor_name) const {
+  const auto dot = tensor_name.rfind('.');
+  const std::string_view module = dot == std::string_view::npos ? tensor_name : tensor_name.substr(0, dot);
+  return std::any_of(modules_to_save.begin(), modules_to_save.end(),
+                     [&](const std::string& m) { return ends_with_segment(module, m); });
+}
+
+AdapterConfig parse_adapter_config(const Json& config, const std::string& source) {
+  if (!config.is_object()) throw_error(ErrorCategory::kConfig, source, "adapter config must be a JSON object");
+  AdapterConfig c;
+  c.source = source;
+  if (auto it = config.find("peft_type"); it != config.end() && !it->is_null()) {
+    c.peft_type = json_string(*it, source, "peft_type");
+    if (c.peft_type != "LORA")
+      config_error(source, "peft_type", "is '" + c.peft_type + "'; pwmerge merges LORA adapters only");
+  }
+  if (auto it = config.find("r"); it != config.end()) {
+    c.r = json_uint(*it, source, "r");
+    if (c.r == 0) config_error(source, "r", "must be at least 1");
+  }
+  if (auto it = config.find("lora_alpha"); it != config.end()) {
+    c.lora_alpha = json_number(*it, source, "lora_alpha");
+    if (!std::isfinite(c.lora_alpha)) config_error(source, "lora_alpha", "must be finite");
+  }
+  c.use_rslora = get_bool(config, "use_rslora", source);
+  c.use_dora = get_bool(config, "use_dora", source);
+  c.fan_in_fan_out = get_bool(config, "fan_in_fan_out", source);
+  c.lora_bias = get_bool(config, "lora_bias", source);
+  if (auto it = config.find("bias"); it != config.end() && !it->is_null()) {
+    const std::string& b = json_string(*it, source, "bias");
+    if (b == "none") c.bias = LoraBias::kNone;
+    else if (b == "all") c.bias = LoraBias::kAll;
+    else if (b == "lora_only") c.bias = LoraBias::kLoraOnly;
+    else config_error(source, "bias", "must be \"none\", \"all\" or \"lora_only\", got \"" + b + "\"");
+  }
+  if (auto it = config.find("target_modules"); it != config.end())
+    c.target_modules = parse_selector(*it, source, "target_modules");
+  if (auto it = config.find("exclude_modules"); it != config.end())
+    c.exclude_modules = parse_selector(*it, source, "exclude_modules");
+  if (auto it = config.find("layers_to_transform"); it != config.end() && !it->is_null()) {
+    std::vector<std::int64_t> layers;
+    if (it->is_number_integer()) layers.push_back(it->get<std::int64_t>());
+    else if (it->is_array())
+      for (const auto& v : *it) {
+        if (!v.is_number_integer()) config_error(source, "layers_to_transform", "must hold integers, got " + v.dump());
+        layers.push_back(v.get<std::int64_t>());
+      }
+    else config_error(source, "layers_to_transform", "must be an integer or a list of integers, got " + it->dump());
+    c.layers_to_transform = std::move(layers);
+  }
+  if (auto it = config.find("layers_pattern"); it != config.end() && !it->is_null()) {
+    if (it->is_string()) c.layers_pattern.push_back(it->get<std::string>());
+    else if (it->is_array())
+      for (const auto& v : *it) c.layers_pattern.push_back(json_string(v, source, "layers_pattern[]"));
+    else config_error(source, "layers_pattern", "must be a string or a list of strings, got " + it->dump());
+  }
+  if (auto it = config.find("rank_pattern"); it != config.end() && !it->is_null()) {
+    if (!it->is_object()) config_error(source, "rank_pattern", "must be an object of pattern -> rank");
+    for (const auto& [k, v] : it->items()) {
+      compile_regex("(.*\\.)?(" + k + ")$", source, "rank_pattern." + k);
+      const std::uint64_t rank = json_uint(v, source, "rank_pattern." + k);
+      if (rank == 0) config_error(source, "rank_pattern." + k, "must be at least 1");
+      c.rank_pattern.emplace_back(k, rank);
+    }
+  }
+  if (auto it = config.find("alpha_pattern"); it != config.end() && !it->is_null()) {
+    if (!it->is_object()) config_error(source, "alpha_pattern", "must be an object of pattern -> alpha");
+    for (const auto& [k, v] : it->items()) {
+      compile_regex("(.*\\.)?(" + k + ")$", source, "alpha_pattern." + k);
+      const double alpha = json_number(v, source, "alpha_pattern." + k);
+      if (!std::isfinite(alpha)) config_error(source, "alpha_pattern." + k, "must be finite");
+      c.alpha_pattern.emplace_back(k, alpha);
+    }
+  }
+  if (auto it = config.find("modules_to_save"); it != config.end() && !it->is_null()) {
+    if (!it->is_array()) config_error(source, "modules_to_save", "must be a list of module names, got " + it->dump());
+    for (const auto& v : *it) c.modules_to_save.push_back(json_string(v, source, "modules_to_save[]"));
+  }
+  if (auto it = config.find("init_lora_weights"); it != config.end() && !it->is_null())
+    c.init_lora_weights = it->is_boolean() ? (it->get<bool>() ? "true" : "false") : json_string(*it, source, "init_lora_weights");
+  if (auto it = config.find("task_type"); it != config.end() && it->is_string()) c.task_type = it->get<std::string>();
+  if (auto it = config.find("base_model_name_or_path"); it != config.end() && it->is_string())
+    c.base_model_name_or_path = it->get<std::string>();
+  return c;
+}
+
+AdapterConfig read_adapter_config(const std::string& path) { return parse_adapter_config(read_json_file(path), path); }
+
+PeftAdapter::PeftAdapter(std::string folder, AdapterConfig config, SafetensorsFile weights)
+    : folder_(std::move(folder)), config_(std::move(config)), weights_(std::move(weights)) {}
+
+PeftAdapter PeftAdapter::open(const std::string& folder) {
+  std::error_code ec;
+  if (!fs::is_directory(folder, ec)) throw_error(ErrorCategory::kIo, folder, "is not an adapter folder");
+  const std::string config_path = (fs::path(folder) / kAdapterConfigName).string();
+  const std::string weights_path = (fs::path(folder) / kAdapterWeightsName).string();
+  if (!fs::exists(config_path, ec)) throw_error(ErrorCategory::kFormat, folder, "has no " + std::string(kAdapterConfigName));
+  if (!fs::exists(weights_path, ec)) {
+    if (fs::exists(fs::path(folder) / "adapter_model.bin", ec))
+      throw_error(ErrorCategory::kUnsupported, folder, "holds adapter_model.bin (pickle); pwmerge reads adapter_model.safetensors only");
+    throw_error(ErrorCategory::kFormat, folder, "has no " + std::string(kAdapterWeightsName));
+  }
+  PeftAdapter adapter(folder, read_adapter_config(config_path), SafetensorsFile::open(weights_path));
+  std::string base = fs::path(folder).lexically_normal().filename().string();
+  if (base.empty()) base = fs::path(folder).lexically_normal().parent_path().filename().string();
+  adapter.name_ = base;
+
+  const AdapterConfig& cfg = adapter.config_;
+  auto problem = [&](const std::string& tensor, const std::string& message) {
+    adapter.unsupported_.push_back({tensor, message});
+  };
+  if (cfg.use_dora) problem("", "use_dora is true: DoRA rescales whole rows and is not a low-rank update");
+  if (cfg.lora_bias) problem("", "lora_bias is true: lora_B carries a bias, which pwmerge cannot merge yet");
+  if (cfg.bias != LoraBias::kNone) problem("", "bias is not \"none\": trained base biases are full tensors, which pwmerge cannot merge yet");
+  for (const char* init : {"pissa", "olora", "corda", "loftq"})
+    if (cfg.init_lora_weights.rfind(init, 0) == 0)
+      problem("", "init_lora_weights is \"" + cfg.init_lora_weights + "\": that initialisation changes the base weights, so B@A alone is not the update");
+
+  std::map<std::string, LoraModule> modules;
+  const std::string& path = adapter.weights_.path();
+  for (const TensorInfo& t : adapter.weights_.tensors()) {
+    std::string key = t.name;
+    if (key.rfind(kPeftKeyPrefix, 0) == 0) key = key.substr(kPeftKeyPrefix.size());
+    std::vector<std::string> parts;
+    for (std::size_t start = 0;;) {
+      const auto dot = key.find('.', start);
+      parts.push_back(key.substr(start, dot == std::string::npos ? std::string::npos : dot - start));
+      if (dot == std::string::npos) break;
+      start = dot + 1;
+    }
+    std::size_t role_at = parts.size();
+    for (std::size_t i = 0; i < parts.size(); ++i)
+      if (parts[i].rfind("lora_", 0) == 0) {
+        role_at = i;
+        break;
+      }
+    if (role_at == parts.size()) {
+      adapter.saved_.push_back({key, &t});
+      continue;
+    }
+    std::string module;
+    for (std::size_t i = 0; i < role_at; ++i) module += (i ? "." : "") + parts[i];
+    const std::string& role = parts[role_at];
+    std::vector<std::string> rest(parts.begin() + static_cast<std::ptrdiff_t>(role_at) + 1, parts.end());
+    std::string leaf = rest.empty() ? "" : rest.back();
+    if (rest.size() == 2) {
+      if (adapter.adapter_name_.empty()) adapter.adapter_name_ = rest[0];
+      else if (adapter.adapter_name_ != rest[0])
+        throw Error(ErrorCategory::kFormat, path, t.name, Error::kNoOffset,
+                    "holds adapter '" + rest[0] + "' beside '" + adapter.adapter_name_ + "'; one adapter per folder expected");
+    } else if (rest.size() > 2) {
+      throw Error(ErrorCategory::kFormat, path, t.name, Error::kNoOffset, "is not a recognised PEFT LoRA key");
+    }
+    if (module.empty()) throw Error(ErrorCategory::kFormat, path, t.name, Error::kNoOffset, "LoRA key names no module");
+    if (role == "lora_magnitude_vector") {
+      problem(t.name, "DoRA magnitude vector: DoRA is not a low-rank update");
+      continue;
+    }
+    if (role == "lora_embedding_A" || role == "lora_embedding_B") {
+      problem(t.name, "embedding LoRA (" + role + ") is not supported yet");
+      continue;
+    }
+    if (role != "lora_A" && role != "lora_B")
+      throw Error(ErrorCategory::kFormat, path, t.name, Error::kNoOffset, "has an unknown LoRA role '" + role + "'");
+    if (role == "lora_B" && leaf == "bias") {
+      problem(t.name, "lora_B bias (lora_bias) is not supported yet");
+      continue;
+    }
+    if (leaf != "weight") throw Error(ErrorCategory::kFormat, path, t.name, Error::kNoOffset, "is not a recognised PEFT LoRA key");
+    LoraModule& m = modules[module];
+    m.module = module;
+    const TensorInfo*& slot = role == "lora_A" ? m.a : m.b;
+    if (slot) throw Error(ErrorCategory::kFormat, path, t.name, Error::kNoOffset, "repeats " + role + " of module " + module);
+    slot = &t;
+  }
+
+  for (auto& [name, m] : modules) {
+    const TensorInfo* any = m.a ? m.a : m.b;
+    if (!m.a || !m.b)
+      throw Error(ErrorCategory::kFormat, path, any->name, Error::kNoOffset,
+                  std::string("has no matching ") + (m.a ? "lora_B" : "lora_A") + " for module " + name);
+    for (const TensorInfo* t : {m.a, m.b})
+      if (!is_floating(t->dtype))
+        throw Error(ErrorCategory::kDtype, path, t->name, Error::kNoOffset,
+                    "has dtype " + std::string(dtype_name(t->dtype)) + "; LoRA factors must be F32, F16, BF16 or F64");
+    if (m.a->shape.size() == 4 || m.b->shape.size() == 4) {
+      problem(m.a->name, "convolution LoRA (4-D factors) is not supported yet");
+      continue;
+    }
+    if (m.a->shape.size() != 2 || m.b->shape.size() != 2)
+      throw Error(ErrorCategory::kShape, path, m.a->name, Error::kNoOffset,
+                  "LoRA factors must be 2-D, got lora_A " + shape_to_string(m.a->shape) + " and lora_B " + shape_to_string(m.b->shape));
+    if (m.a->shape[0] != m.b->shape[1])
+      throw Error(ErrorCategory::kShape, path, m.b->name, Error::kNoOffset,
+                  "lora_B " + shape_to_string(m.b->shape) + " does not match the rank of lora_A " + shape_to_string(m.a->shape));
+    if (m.a->shape[0] == 0) throw Error(ErrorCategory::kShape, path, m.a->name, Error::kNoOffset, "has rank 0");
+    const std::uint64_t expected = cfg.rank_for(name);
+    if (m.rank() != expected)
+      throw Error(ErrorCategory::kConfig, path, m.a->name, Error::kNoOffset,
+                  "has rank " + std::to_string(m.rank()) + " but " + std::string(kAdapterConfigName) + " gives module " + name +
+                      " rank " + std::to_string(expected) + " (r / rank_pattern)");
+    if (name.find(".base_layer") != std::string::npos || name.find(".modules_to_save") != std::string::npos ||
+        name.find(".original_module") != std::string::npos) {
+      problem(m.a->name, "LoRA nested inside a PEFT wrapper (base_layer / modules_to_save / original_module); its place in the base model is ambiguous");
+      continue;
+    }
+    if (!cfg.targets(name))
+      problem(m.a->name, "module " + name + " carries LoRA factors but target_modules / exclude_modules / layers_to_transform do not select it");
+    adapter.modules_.push_back(m);
+  }
+  for (const auto& s : adapter.saved_)
+    problem(s.tensor->name, cfg.saves_module_of(s.name)
+                                ? "modules_to_save replaces the full tensor " + s.name + "; merging full replacements is not supported yet"
+                                : "full tensor " + s.name + " saved beside the LoRA factors; merging it is not supported yet");
+  return adapter;
+}
+
+void PeftAdapter::require_mergeable() const {
+  if (unsupported_.empty()) return;
+  const auto& p = unsupported_.front();
+  throw Error(ErrorCategory::kUnsupported, folder_, p.tensor, Error::kNoOffset, p.message);
+}
+
+const LoraModule* PeftAdapter::find(std::string_view module) const {
+  const auto it = std::lower_bound(modules_.begin(), modules_.end(), module,
+                                   [](const LoraModule& m, std::string_view key) { return m.module < key; });
+  return it != modules_.end() && it->module == module ? &*it : nullptr;
+}
+
+}  // namespace pwmerge

@@ -1,0 +1,38 @@
+find_package(GTest REQUIRED CONFIG)
+include(GoogleTest)
+
+# Shared helpers: building safetensors files and adapter folders in memory or in temp folders.
+add_library(pwmerge_test_util STATIC util/test_util.cpp)
+target_include_directories(pwmerge_test_util PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(pwmerge_test_util PUBLIC pwmerge::formats Eigen3::Eigen GTest::gtest pwmerge_flags)
+target_compile_definitions(pwmerge_test_util PUBLIC
+  PWMERGE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/real-adapters"
+  PWMERGE_FUZZ_CORPUS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus")
+if(TARGET pwmerge)
+  target_compile_definitions(pwmerge_test_util PUBLIC PWMERGE_CLI_PATH="$<TARGET_FILE:pwmerge>")
+endif()
+
+# pwmerge_add_test(NAME source...): one gtest binary, each TEST registered with CTest.
+function(pwmerge_add_test name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE pwmerge_test_util GTest::gtest_main pwmerge_flags)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+endfunction()
+
+file(GLOB _format_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/formats/*_test.cpp)
+file(GLOB _merge_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/merge/*_test.cpp)
+file(GLOB _cli_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*_test.cpp)
+if(_format_tests)
+  pwmerge_add_test(formats_tests ${_format_tests})
+endif()
+if(_merge_tests)
+  pwmerge_add_test(merge_tests ${_merge_tests})
+  target_link_libraries(merge_tests PRIVATE pwmerge::merge)
+endif()
+if(_cli_tests)
+  pwmerge_add_test(cli_tests ${_cli_tests})
+  target_link_libraries(cli_tests PRIVATE pwmerge::merge)
+  add_dependencies(cli_tests pwmerge)
+endif()
+
+add_subdirectory(fuzz)

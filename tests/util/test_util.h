@@ -1,0 +1,55 @@
+// Test helpers: temporary folders, hand-made safetensors images, small tensors.
+#pragma once
+
+#include <pwmerge/formats/safetensors_writer.h>
+
+#include <Eigen/Dense>
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace pwmerge::test {
+
+// A fresh folder under the system temp dir, deleted (recursively) on destruction.
+class TempDir {
+ public:
+  TempDir();
+  ~TempDir();
+  TempDir(const TempDir&) = delete;
+  TempDir& operator=(const TempDir&) = delete;
+  const std::string& path() const { return path_; }
+  std::string operator/(const std::string& relative) const { return path_ + "/" + relative; }
+
+ private:
+  std::string path_;
+};
+
+// A safetensors image from a raw header text and data buffer: 8-byte LE length + header + data.
+std::vector<std::byte> safetensors_image(const std::string& header_json, const std::vector<std::byte>& data);
+
+struct NamedTensor {
+  std::string name;
+  Dtype dtype;
+  Shape shape;
+  std::vector<std::byte> bytes;
+};
+NamedTensor f32_tensor(const std::string& name, const Shape& shape, const std::vector<float>& values);
+NamedTensor matrix_tensor(const std::string& name, const Eigen::MatrixXd& m, Dtype dtype = Dtype::kF32);
+
+// Writes tensors with the library's writer, in the reference order.
+void write_safetensors(const std::string& path, const std::vector<NamedTensor>& tensors);
+void write_file(const std::string& path, const std::vector<std::byte>& bytes);
+void write_file(const std::string& path, const std::string& text);
+std::vector<std::byte> read_file(const std::string& path);
+
+// Reads a floating tensor of a file as a double matrix (rows = shape[0]).
+Eigen::MatrixXd read_matrix(const SafetensorsFile& file, const std::string& name);
+
+// Deterministic pseudo-random matrix for tests (not std::normal_distribution: portable).
+Eigen::MatrixXd random_matrix(Eigen::Index rows, Eigen::Index cols, std::uint64_t seed);
+
+// Runs the pwmerge CLI with `args`; returns the exit code and fills stdout/stderr.
+int run_cli(const std::string& args, std::string* out = nullptr, std::string* err = nullptr);
+
+}  // namespace pwmerge::test
