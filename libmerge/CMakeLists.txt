@@ -1,1 +1,21 @@
-# placeholder
+# libmerge: the algorithm layer (bank, Core Space, operators, interface) and the compiler.
+configure_file(include/pwmerge/version.h.in ${CMAKE_CURRENT_BINARY_DIR}/generated/pwmerge/version.h @ONLY)
+
+add_library(pwmerge_merge
+  src/bank.cpp
+  src/core_space.cpp
+  src/operators.cpp
+  src/static_merge.cpp
+  src/interface.cpp
+  src/compiler.cpp
+  src/verify.cpp
+  src/synth.cpp)
+add_library(pwmerge::merge ALIAS pwmerge_merge)
+target_include_directories(pwmerge_merge PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
+target_link_libraries(pwmerge_merge
+  PUBLIC pwmerge::formats Eigen3::Eigen
+  PRIVATE pwmerge_flags Threads::Threads)
+target_compile_features(pwmerge_merge PUBLIC cxx_std_20)
+target_compile_definitions(pwmerge_merge PUBLIC EIGEN_MPL2_ONLY)

@@ -36,6 +36,10 @@ bool is_valid_utf8(std::string_view text) {
 
 Json parse_json_strict(std::string_view text, const std::string& source) {
   if (!is_valid_utf8(text)) throw_error(ErrorCategory::kFormat, source, "JSON is not valid UTF-8");
+  // A raw NUL is never valid JSON, but nlohmann's lexer takes it for the end of input and would
+  // silently ignore everything after it.
+  if (const auto nul = text.find('\0'); nul != std::string_view::npos)
+    throw_error(ErrorCategory::kFormat, source, "invalid JSON: NUL byte at offset " + std::to_string(nul));
   // Track the keys of each open object to refuse duplicates, and the depth to bound recursion.
   std::vector<std::set<std::string>> open_objects;
   std::size_t depth = 0;

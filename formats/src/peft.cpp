@@ -100,7 +100,11 @@ bool ModuleSelector::matches(std::string_view module) const {
 bool AdapterConfig::targets(std::string_view module) const {
   if (exclude_modules.matches(module)) return false;
   if (!target_modules.matches(module)) return false;
-  if (layers_to_transform && target_modules.kind == ModuleSelector::Kind::kList) {
+  // As PEFT: layer indexes filter only suffix matches of a list (a key listed exactly is always
+  // targeted), and an empty list of layers means all layers.
+  const auto& names = target_modules.names;
+  if (layers_to_transform && !layers_to_transform->empty() && target_modules.kind == ModuleSelector::Kind::kList &&
+      std::find(names.begin(), names.end(), module) == names.end()) {
     const auto idx = layer_index(module, layers_pattern);
     if (!idx) return false;
     return std::find(layers_to_transform->begin(), layers_to_transform->end(), *idx) != layers_to_transform->end();
@@ -133,7 +137,8 @@ bool AdapterConfig::saves_module_of(std::string_view tensor_name) const {
                      [&](const std::string& m) { return ends_with_segment(module, m); });
 }
 
-AdapterConfig parse_adapter_config(const Json& config, const std::string& source) {
+namespace {
+AdapterConfig parse_adapter_config_fields(const Json& config, const std::string& source) {
   if (!config.is_object()) throw_error(ErrorCategory::kConfig, source, "adapter config must be a JSON object");
   AdapterConfig c;
   c.source = source;
@@ -177,7 +182,10 @@ AdapterConfig parse_adapter_config(const Json& config, const std::string& source
     c.layers_to_transform = std::move(layers);
   }
   if (auto it = config.find("layers_pattern"); it != config.end() && !it->is_null()) {
-    if (it->is_string()) c.layers_pattern.push_back(it->get<std::string>());
+    if (it->is_string()) {
+      // PEFT treats an empty string like no pattern (the default layer regex).
+      if (!it->get_ref<const std::string&>().empty()) c.layers_pattern.push_back(it->get<std::string>());
+    }
     else if (it->is_array())
       for (const auto& v : *it) c.layers_pattern.push_back(json_string(v, source, "layers_pattern[]"));
     else config_error(source, "layers_pattern", "must be a string or a list of strings, got " + it->dump());
@@ -210,6 +218,18 @@ AdapterConfig parse_adapter_config(const Json& config, const std::string& source
   if (auto it = config.find("base_model_name_or_path"); it != config.end() && it->is_string())
     c.base_model_name_or_path = it->get<std::string>();
   return c;
+}
+}  // namespace
+
+AdapterConfig parse_adapter_config(const Json& config, const std::string& source) {
+  // The json_* accessors report a wrongly typed value as kFormat; in adapter_config.json it is
+  // an invalid configuration field, which the contract reports as kConfig (same message).
+  try {
+    return parse_adapter_config_fields(config, source);
+  } catch (const Error& e) {
+    if (e.category() != ErrorCategory::kFormat) throw;
+    throw Error(ErrorCategory::kConfig, e.path(), e.tensor(), e.offset(), e.detail());
+  }
 }
 
 AdapterConfig read_adapter_config(const std::string& path) { return parse_adapter_config(read_json_file(path), path); }

@@ -17,11 +17,11 @@ std::uint64_t TensorPlan::byte_size() const {
 }
 
 std::vector<TensorPlan> reference_order(std::vector<TensorPlan> tensors) {
-  // The reference writer sorts by dtype alignment, largest first, then by name. Dtype enum
-  // order is the crate's alignment order, so a larger enum value means a larger alignment.
+  // The reference writer sorts by dtype, largest first, then by name. It compares the Dtype
+  // enum itself (derived Ord), not the element size: the enum lists dtypes in alignment order,
+  // and dtypes of one size (F64, I64, U64, C64, ...) keep their enum order, as ours does.
   std::stable_sort(tensors.begin(), tensors.end(), [](const TensorPlan& a, const TensorPlan& b) {
-    const unsigned aa = dtype_bits(a.dtype), ab = dtype_bits(b.dtype);
-    if (aa != ab) return aa > ab;
+    if (a.dtype != b.dtype) return static_cast<unsigned>(a.dtype) > static_cast<unsigned>(b.dtype);
     return a.name < b.name;
   });
   return tensors;

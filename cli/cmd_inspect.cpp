@@ -1,0 +1,132 @@
+// pwmerge inspect — what a checkpoint, an adapter or a safetensors file holds.
+#include "common.h"
+
+#include <pwmerge/compiler.h>
+#include <pwmerge/formats/checkpoint.h>
+#include <pwmerge/formats/peft.h>
+#include <pwmerge/interface.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <map>
+
+namespace pwmerge::cli {
+namespace fs = std::filesystem;
+namespace {
+
+Json describe_tensors(const std::vector<const SafetensorsFile*>& files, const InterfaceProfile& profile, bool list_all) {
+  std::map<std::string, std::uint64_t> dtype_counts;
+  std::uint64_t bytes = 0, count = 0;
+  Json tensors = Json::array(), frozen = Json::array();
+  for (const auto* f : files)
+    for (const auto& t : f->tensors()) {
+      dtype_counts[std::string(dtype_name(t.dtype))] += 1;
+      bytes += t.byte_size();
+      count += 1;
+      if (profile.is_frozen_tensor(t.name)) frozen.push_back(t.name);
+      if (list_all) tensors.push_back({{"name", t.name}, {"dtype", dtype_name(t.dtype)}, {"shape", t.shape}});
+    }
+  Json out = {{"tensor_count", count}, {"data_bytes", bytes}, {"dtypes", dtype_counts}, {"frozen_tensors", frozen}};
+  if (list_all) out["tensors"] = tensors;
+  return out;
+}
+
+Json inspect_adapter(const std::string& path, const std::string& interface, bool list_all) {
+  const PeftAdapter adapter = PeftAdapter::open(path);
+  const AdapterConfig& c = adapter.config();
+  const InterfaceProfile profile = resolve_profile(interface, nullptr, {&adapter});
+  Json modules = Json::array();
+  std::map<std::uint64_t, std::uint64_t> ranks;
+  Json touching = Json::array();
+  for (const auto& m : adapter.modules()) {
+    ranks[m.rank()] += 1;
+    if (profile.is_frozen_tensor(m.module + ".weight")) touching.push_back(m.module);
+    modules.push_back({{"module", m.module}, {"rank", m.rank()}, {"scale", c.scale_for(m.module)},
+                       {"in", m.a->shape[1]}, {"out", m.b->shape[0]}, {"dtype", dtype_name(m.a->dtype)}});
+  }
+  Json rank_hist = Json::object();
+  for (const auto& [r, n] : ranks) rank_hist[std::to_string(r)] = n;
+  Json problems = Json::array();
+  for (const auto& p : adapter.unsupported()) problems.push_back({{"tensor", p.tensor}, {"reason", p.message}});
+  Json saved = Json::array();
+  for (const auto& s : adapter.saved_tensors()) saved.push_back(s.name);
+  return {{"kind", "adapter"}, {"path", path}, {"name", adapter.name()}, {"r", c.r}, {"lora_alpha", c.lora_alpha},
+          {"use_rslora", c.use_rslora}, {"fan_in_fan_out", c.fan_in_fan_out}, {"module_count", adapter.modules().size()},
+          {"ranks", rank_hist}, {"modules", modules}, {"saved_tensors", saved}, {"mergeable", problems.empty()},
+          {"unsupported", problems}, {"tensors", describe_tensors({&adapter.weights()}, profile, list_all)},
+          {"interface", {{"profile", profile.name}, {"modules_on_frozen_tensors", touching}}}};
+}
+
+Json inspect_checkpoint(const std::string& path, const std::string& interface, bool list_all) {
+  const Checkpoint ckpt = Checkpoint::open(path);
+  const InterfaceProfile profile = resolve_profile(interface, &path, {});
+  std::vector<const SafetensorsFile*> files;
+  for (const auto& s : ckpt.shards()) files.push_back(&s);
+  Json out = {{"kind", "checkpoint"}, {"path", path}, {"sharded", ckpt.sharded()}, {"shards", ckpt.shard_names()},
+              {"tensors", describe_tensors(files, profile, list_all)}, {"interface", {{"profile", profile.name}}}};
+  const fs::path manifest = fs::path(path) / kManifestName;
+  std::error_code ec;
+  if (fs::exists(manifest, ec)) {
+    const Json m = read_json_file(manifest.string());
+    out["merged_by_pwmerge"] = {{"merge", m.value("merge", Json::object())},
+                                {"interface_verified", m.contains("interface") ? m["interface"].value("verified", false) : false}};
+  }
+  return out;
+}
+
+void print_human(const Json& j) {
+  std::printf("%s: %s\n", j["kind"].get<std::string>().c_str(), j["path"].get<std::string>().c_str());
+  const Json& t = j["tensors"];
+  std::printf("  tensors: %llu (%llu data bytes), dtypes %s\n", static_cast<unsigned long long>(t["tensor_count"].get<std::uint64_t>()),
+              static_cast<unsigned long long>(t["data_bytes"].get<std::uint64_t>()), t["dtypes"].dump().c_str());
+  if (j["kind"] == "adapter") {
+    std::printf("  adapted modules: %zu, ranks %s, r %llu, lora_alpha %g%s%s\n", j["module_count"].get<std::size_t>(),
+                j["ranks"].dump().c_str(), static_cast<unsigned long long>(j["r"].get<std::uint64_t>()), j["lora_alpha"].get<double>(),
+                j["use_rslora"].get<bool>() ? ", rsLoRA" : "", j["fan_in_fan_out"].get<bool>() ? ", fan_in_fan_out" : "");
+    if (!j["modules"].empty())
+      std::printf("  scale of %s: %g\n", j["modules"][0]["module"].get<std::string>().c_str(), j["modules"][0]["scale"].get<double>());
+    for (const auto& p : j["unsupported"]) std::printf("  not mergeable: %s %s\n", p["tensor"].get<std::string>().c_str(), p["reason"].get<std::string>().c_str());
+    const auto& touching = j["interface"]["modules_on_frozen_tensors"];
+    std::printf("  frozen interface (%s): %s\n", j["interface"]["profile"].get<std::string>().c_str(),
+                touching.empty() ? "untouched" : ("LoRA on " + std::to_string(touching.size()) + " frozen tensors").c_str());
+  } else {
+    std::printf("  shards: %s\n", j["shards"].dump().c_str());
+    std::printf("  frozen interface (%s): %zu frozen tensors present\n", j["interface"]["profile"].get<std::string>().c_str(),
+                t["frozen_tensors"].size());
+    if (j.contains("merged_by_pwmerge"))
+      std::printf("  merged by pwmerge: %s, interface verified: %s\n", j["merged_by_pwmerge"]["merge"].dump().c_str(),
+                  j["merged_by_pwmerge"]["interface_verified"].get<bool>() ? "yes" : "NO");
+  }
+}
+
+}  // namespace
+
+Command add_inspect(CLI::App& app) {
+  auto* cmd = app.add_subcommand("inspect", "Show what a checkpoint or a PEFT adapter folder holds");
+  auto path = std::make_shared<std::string>();
+  auto json = std::make_shared<bool>(false);
+  auto all = std::make_shared<bool>(false);
+  auto interface = std::make_shared<std::string>("auto");
+  cmd->add_option("PATH", *path, "Checkpoint folder, adapter folder or .safetensors file")->required();
+  cmd->add_option("--interface", *interface, "Frozen action interface: auto, none, gr00t-n1.5 or a profile JSON file")->capture_default_str();
+  cmd->add_flag("--json", *json, "Print JSON on stdout");
+  cmd->add_flag("--tensors", *all, "List every tensor");
+  return {cmd, [=] {
+            std::error_code ec;
+            Json out;
+            if (fs::is_directory(*path, ec) && fs::exists(fs::path(*path) / kAdapterConfigName, ec)) {
+              out = inspect_adapter(*path, *interface, *all);
+            } else if (fs::is_directory(*path, ec)) {
+              out = inspect_checkpoint(*path, *interface, *all);
+            } else {
+              const SafetensorsFile file = SafetensorsFile::open(*path);
+              const InterfaceProfile profile = *interface == "auto" ? InterfaceProfile{} : resolve_profile(*interface, nullptr, {});
+              out = {{"kind", "safetensors"}, {"path", *path}, {"metadata", file.metadata()}, {"tensors", describe_tensors({&file}, profile, *all)}};
+            }
+            if (*json || out["kind"] == "safetensors") std::printf("%s\n", out.dump(2).c_str());
+            else print_human(out);
+            return kExitOk;
+          }};
+}
+
+}  // namespace pwmerge::cli

@@ -1,0 +1,136 @@
+// pwmerge static — a static merge of a whole bank, compiled to a checkpoint or an adapter.
+#include "common.h"
+
+#include <pwmerge/compiler.h>
+#include <pwmerge/interface.h>
+#include <pwmerge/static_merge.h>
+
+#include <cstdio>
+#include <optional>
+
+namespace pwmerge::cli {
+namespace {
+
+struct StaticArgs {
+  std::string method = "wa";
+  std::string base;
+  std::vector<std::string> experts;
+  std::string experts_dir;
+  std::string out;
+  std::string format = "checkpoint";
+  std::string lambda = "1.0";
+  std::string weights;
+  std::string dtype = "base";
+  std::string interface = "auto";
+  unsigned threads = 0;
+  bool force = false;
+  bool json = false;
+  std::int64_t out_rank = 0;
+  bool allow_interface_changes = false;
+};
+
+int run_static(const StaticArgs& args) {
+  Stopwatch clock;
+  MergeOptions merge;
+  merge.method = *parse_method(args.method);
+  merge.lambda = parse_number(args.lambda, "--lambda");
+  if (!args.weights.empty()) merge.weights = parse_number_list(args.weights, "--weights");
+
+  CompileOptions compile_options;
+  compile_options.out_dir = args.out;
+  compile_options.format = args.format == "adapter" ? OutputFormat::kAdapter : OutputFormat::kCheckpoint;
+  compile_options.dtype = *parse_output_dtype(args.dtype);
+  compile_options.force = args.force;
+  compile_options.threads = args.threads;
+  if (args.out_rank > 0) compile_options.out_rank = args.out_rank;
+  std::string error;
+  if (!compile_options.is_valid(!args.base.empty(), &error)) throw UsageError(error);
+
+  const auto folders = expert_folders(args.experts, args.experts_dir);
+  if (!merge.is_valid(folders.size(), &error)) throw UsageError(error);
+
+  std::optional<Checkpoint> base;
+  if (!args.base.empty()) base.emplace(Checkpoint::open(args.base));
+  std::vector<PeftAdapter> adapters;
+  for (const auto& f : folders) adapters.push_back(PeftAdapter::open(f));
+  std::vector<const PeftAdapter*> adapter_ptrs;
+  for (const auto& a : adapters) adapter_ptrs.push_back(&a);
+
+  // The interface check comes before anything else that could refuse an expert, so an expert
+  // that touches the action interface is reported as exactly that.
+  const std::string* base_folder = args.base.empty() ? nullptr : &args.base;
+  CompileRequest request;
+  request.profile = resolve_profile(args.interface, base_folder, adapter_ptrs);
+  request.interface_checks_disabled = args.allow_interface_changes;
+  if (args.allow_interface_changes) {
+    log_line("WARNING: --allow-interface-changes: experts may change the frozen action interface (" + request.profile.name +
+             "); the merged policy's normalization statistics, action encoder or decoder may then differ from the base's,");
+    log_line("WARNING: and the manifest will say so. Merged policies whose action interface drifts are known to fail.");
+  } else {
+    check_experts(request.profile, base_folder, base ? &*base : nullptr, adapter_ptrs);
+  }
+
+  const ExpertBank bank = ExpertBank::build(std::move(adapters), base ? &*base : nullptr);
+  const double load_s = clock.seconds();
+  request.bank = &bank;
+  request.base = base ? &*base : nullptr;
+  request.update = core_space_update(bank, merge);
+  request.merge_record = static_merge_record(bank, merge);
+  log_line("merging " + std::to_string(bank.modules().size()) + " modules of " + std::to_string(bank.size()) + " experts with " +
+           args.method + " into " + args.out);
+  CompileReport report;
+  {
+    ProgressBar bar("modules");
+    report = compile(request, compile_options, [&bar](std::size_t done, std::size_t total) { bar.update(done, total); });
+  }
+  const ResourceUse use = clock.use();
+  if (args.json) {
+    Json experts = Json::array();
+    for (std::size_t i = 0; i < bank.size(); ++i)
+      experts.push_back({{"name", bank.experts()[i].name()}, {"folder", bank.experts()[i].folder()}, {"modules", bank.modules_of(i).size()}});
+    Json out = {{"command", "static"},
+                {"inputs", {{"base", args.base.empty() ? Json(nullptr) : Json(args.base)}, {"experts", experts}}},
+                {"method", args.method},
+                {"parameters", request.merge_record},
+                {"outputs", report.to_json()},
+                {"timings", {{"load_s", load_s}, {"compile_s", use.wall_s - load_s}, {"total_s", use.wall_s}, {"cpu_s", use.cpu_s}}},
+                {"peak_rss_bytes", use.peak_rss_bytes}};
+    std::printf("%s\n", out.dump(2).c_str());
+  } else {
+    std::printf("wrote %s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.out.c_str(),
+                report.merged_tensors, report.copied_tensors, report.copied_shards, use.wall_s);
+  }
+  return kExitOk;
+}
+
+}  // namespace
+
+Command add_static(CLI::App& app) {
+  auto* cmd = app.add_subcommand("static", "Merge every expert with a static operator and compile a checkpoint or an adapter");
+  auto args = std::make_shared<StaticArgs>();
+  cmd->add_option("--method", args->method, "wa: weighted average; ta: task arithmetic (weighted sum)")
+      ->check(CLI::IsMember({"wa", "ta"}))->capture_default_str();
+  cmd->add_option("--base", args->base, "Base checkpoint folder (required for --format checkpoint)");
+  cmd->add_option("--expert", args->experts, "Expert adapter folder (repeat for each expert)");
+  cmd->add_option("--experts-dir", args->experts_dir, "Folder whose subfolders (name order) are the experts");
+  cmd->add_option("--out", args->out, "Output folder (must not exist unless --force)")->required();
+  cmd->add_option("--format", args->format, "checkpoint: W0 + lambda*dW folded; adapter: a merged PEFT adapter")
+      ->check(CLI::IsMember({"checkpoint", "adapter"}))->capture_default_str();
+  cmd->add_option("--lambda", args->lambda, "Scale of the merged update")->capture_default_str();
+  cmd->add_option("--weights", args->weights, "Per-expert weights w1,w2,... in expert order (default all 1)");
+  cmd->add_option("--dtype", args->dtype, "dtype of merged tensors: base, f32, bf16, f16 (other tensors are copied as they are)")
+      ->check(CLI::IsMember({"base", "f32", "bf16", "f16"}))->capture_default_str();
+  cmd->add_option("--interface", args->interface, "Frozen action interface: auto, none, gr00t-n1.5 or a profile JSON file")
+      ->capture_default_str();
+  cmd->add_option("--threads", args->threads, "Worker threads (0 = all cores); the output is the same for any value")
+      ->capture_default_str();
+  cmd->add_option("--out-rank", args->out_rank, "Adapter output: truncate each module to this rank by SVD (reports dropped energy)");
+  cmd->add_flag("--force", args->force, "Replace an existing output folder");
+  cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
+  cmd->add_flag("--allow-interface-changes", args->allow_interface_changes,
+                "DANGEROUS: skip the frozen-interface checks; experts may then change normalization statistics, action "
+                "encoder or decoder, the manifest records it and `pwmerge verify` fails");
+  return {cmd, [args] { return run_static(*args); }};
+}
+
+}  // namespace pwmerge::cli

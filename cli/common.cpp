@@ -1,0 +1,75 @@
+#include "common.h"
+
+#include <pwmerge/bank.h>
+
+#include <cmath>
+#include <cstdio>
+#include <ctime>
+#include <sys/resource.h>
+#include <unistd.h>
+
+namespace pwmerge::cli {
+
+double parse_number(const std::string& text, const std::string& flag) {
+  std::size_t used = 0;
+  double value = 0;
+  try {
+    value = std::stod(text, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used == 0 || used != text.size() || !std::isfinite(value))
+    throw UsageError(flag + ": '" + text + "' is not a finite number");
+  return value;
+}
+
+std::vector<double> parse_number_list(const std::string& text, const std::string& flag) {
+  std::vector<double> out;
+  std::size_t start = 0;
+  while (start <= text.size()) {
+    const std::size_t comma = text.find(',', start);
+    out.push_back(parse_number(text.substr(start, comma == std::string::npos ? std::string::npos : comma - start), flag));
+    if (comma == std::string::npos) break;
+    start = comma + 1;
+  }
+  return out;
+}
+
+std::vector<std::string> expert_folders(const std::vector<std::string>& experts, const std::string& experts_dir) {
+  if (!experts.empty() && !experts_dir.empty()) throw UsageError("--expert and --experts-dir exclude each other");
+  if (experts.empty() && experts_dir.empty()) throw UsageError("give the experts with --expert DIR (repeated) or --experts-dir DIR");
+  return experts.empty() ? list_expert_folders(experts_dir) : experts;
+}
+
+Json ResourceUse::to_json() const { return {{"wall_s", wall_s}, {"cpu_s", cpu_s}, {"peak_rss_bytes", peak_rss_bytes}}; }
+
+Stopwatch::Stopwatch() : start_(std::chrono::steady_clock::now()) {}
+double Stopwatch::seconds() const {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+}
+ResourceUse Stopwatch::use() const {
+  ResourceUse u;
+  u.wall_s = seconds();
+  struct rusage ru {};
+  ::getrusage(RUSAGE_SELF, &ru);
+  u.cpu_s = static_cast<double>(ru.ru_utime.tv_sec + ru.ru_stime.tv_sec) + 1e-6 * static_cast<double>(ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
+  u.peak_rss_bytes = static_cast<std::uint64_t>(ru.ru_maxrss) * 1024;  // Linux reports KiB
+  return u;
+}
+
+ProgressBar::ProgressBar(std::string what) : what_(std::move(what)), enabled_(::isatty(STDERR_FILENO) == 1) {}
+ProgressBar::~ProgressBar() {
+  if (drawn_) std::fputc('\n', stderr);
+}
+void ProgressBar::update(std::size_t done, std::size_t total) {
+  if (!enabled_ || total == 0) return;
+  constexpr int kWidth = 30;
+  const int filled = static_cast<int>(kWidth * done / total);
+  std::fprintf(stderr, "\r[%.*s%*s] %zu/%zu %s", filled, "==============================", kWidth - filled, "", done, total, what_.c_str());
+  std::fflush(stderr);
+  drawn_ = true;
+}
+
+void log_line(const std::string& text) { std::fprintf(stderr, "pwmerge: %s\n", text.c_str()); }
+
+}  // namespace pwmerge::cli

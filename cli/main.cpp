@@ -1,0 +1,35 @@
+// pwmerge — command-line front end. Parsing and exit codes live here; the work is in libmerge.
+#include "common.h"
+
+#include <pwmerge/error.h>
+#include <pwmerge/version.h>
+
+#include <cstdio>
+
+int main(int argc, char** argv) {
+  using namespace pwmerge::cli;
+  CLI::App app{"pwmerge: merge banks of LoRA experts into one deployable policy, keeping the action interface frozen"};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", std::string("pwmerge ") + pwmerge::kVersion + " (" + pwmerge::kGitCommit + ")");
+  const std::vector<Command> commands = {add_synth(app), add_static(app), add_inspect(app), add_verify(app)};
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int code = app.exit(e);
+    return code == 0 ? kExitOk : kExitUsage;
+  }
+  try {
+    for (const auto& command : commands)
+      if (command.app->parsed()) return command.run();
+  } catch (const UsageError& e) {
+    std::fprintf(stderr, "pwmerge: usage error: %s (see --help)\n", e.what());
+    return kExitUsage;
+  } catch (const pwmerge::Error& e) {
+    std::fprintf(stderr, "pwmerge: error: %s\n", e.what());
+    return e.category() == pwmerge::ErrorCategory::kUsage ? kExitUsage : kExitError;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "pwmerge: error: %s\n", e.what());
+    return kExitError;
+  }
+  return kExitUsage;
+}

@@ -1,0 +1,96 @@
+// pwmerge/compiler.h — writes merged checkpoints and merged adapters.
+//
+// Checkpoint output mirrors the base folder: the same shard names, the same tensor order in
+// every shard, __metadata__ {"format":"pt"}; each adapted tensor becomes W0 + dW in the output
+// dtype (the base's unless asked otherwise; arithmetic in fp32, dW from fp64 factors);
+// every other tensor and every non-tensor file is copied byte for byte, and shards holding no
+// adapted tensor are copied whole (copy_file_range: a reflink where the filesystem can).
+// Adapter output is a PEFT folder whose loaded update equals dW exactly: scale 1
+// (lora_alpha = r, alpha_pattern = rank_pattern where ranks differ per module), optionally
+// truncated to --out-rank by SVD with the dropped energy reported.
+//
+// Both write pwmerge.json: tool version, merge method and parameters, sha256 of every input
+// and output file, the interface profile with the digests of every frozen tensor and file.
+//
+// Contract
+//  * Everything is written into a staging folder beside the destination, fsynced, re-checked
+//    (frozen tensors and files of a checkpoint output compared byte for byte with the base),
+//    then renamed into place. On any error nothing appears at the destination.
+//  * Modules are computed in parallel on `threads` workers while one writer streams tensors in
+//    file order; the bytes written do not depend on `threads`. At most a small window of
+//    merged tensors is held in memory at a time.
+//  * The update of a module comes from `CompileRequest::update`, called concurrently from
+//    worker threads; it must be thread-safe and deterministic.
+#pragma once
+
+#include <pwmerge/bank.h>
+#include <pwmerge/interface.h>
+#include <pwmerge/low_rank.h>
+
+#include <functional>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace pwmerge {
+
+enum class OutputFormat { kCheckpoint, kAdapter };
+enum class OutputDtype { kBase, kF32, kBF16, kF16 };
+
+std::optional<OutputDtype> parse_output_dtype(const std::string& name);
+const char* output_dtype_name(OutputDtype dtype);
+
+struct CompileOptions {
+  std::string out_dir;
+  OutputFormat format = OutputFormat::kCheckpoint;
+  OutputDtype dtype = OutputDtype::kBase;
+  bool force = false;     // replace an existing destination
+  unsigned threads = 0;   // 0 = hardware concurrency
+  std::optional<std::int64_t> out_rank;  // adapter output only
+
+  bool is_valid(bool have_base, std::string* error) const;
+  unsigned resolved_threads() const;
+};
+
+struct CompileRequest {
+  const ExpertBank* bank = nullptr;
+  const Checkpoint* base = nullptr;  // required for checkpoint output
+  InterfaceProfile profile;
+  bool interface_checks_disabled = false;
+  // The merged update of one module in the base tensor layout (lambda included).
+  std::function<LowRankUpdate(const BankModule&)> update;
+  // Method and parameters, recorded verbatim in the manifest.
+  Json merge_record;
+};
+
+struct ModuleReport {
+  std::string module;
+  std::int64_t rank = 0;
+  double dropped_energy_fraction = 0.0;  // adapter output with out_rank
+};
+
+struct OutputFileRecord {
+  std::string path;  // relative to the output folder
+  std::uint64_t bytes = 0;
+  std::string sha256;
+};
+
+struct CompileReport {
+  std::string out_dir;
+  OutputFormat format = OutputFormat::kCheckpoint;
+  std::size_t merged_tensors = 0;
+  std::size_t copied_tensors = 0;
+  std::size_t copied_shards = 0;
+  std::vector<ModuleReport> modules;
+  std::vector<OutputFileRecord> files;
+  Json manifest;
+  Json to_json() const;
+};
+
+using ProgressCallback = std::function<void(std::size_t done, std::size_t total)>;
+
+CompileReport compile(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress = {});
+
+inline constexpr std::string_view kManifestName = "pwmerge.json";
+
+}  // namespace pwmerge

@@ -1,0 +1,49 @@
+// pwmerge/core_space.h — Core Space of one module (Panariello, Marczak et al., NeurIPS 2025).
+//
+// For experts t = 1..K with factors B_t (m x r_t, scale folded in) and A_t (r_t x n), stack
+//   B = [B_1 ... B_K] (m x R),  A = [A_1; ...; A_K] (R x n),  R = sum r_t,
+// and take orthonormal bases U_B (m x p) of span(B) and V_A (n x q) of rowspan(A) from thin
+// SVDs, p = min(m, R), q = min(n, R). The core matrices
+//   M_t = U_B^T B_t A_t V_A   (p x q)
+// reproduce every expert exactly, B_t A_t = U_B M_t V_A^T, so a merge can operate on the small
+// M_t and the result dW = U_B M V_A^T is exact for every linear merge.
+//
+// Contract
+//  * All arithmetic is in double precision. The thin SVDs run as a Householder QR of the tall
+//    stack followed by a Jacobi SVD of the small triangular factor (the SVD of B is Q times the
+//    SVD of R), which is the cheap and accurate route for R << m, n.
+//  * Sign convention: each basis vector (column of U_B and of V_A) is flipped so that its entry
+//    of largest magnitude is positive (lowest index on ties). With it, basis-dependent merges
+//    such as TIES are reproducible bit for bit: single-threaded, no data-dependent parallelism.
+//  * Cores are formed from the factors, never from a dense dW:
+//    M_t = (U_B^T B_t)(A_t V_A).
+#pragma once
+
+#include <pwmerge/bank.h>
+#include <pwmerge/low_rank.h>
+
+#include <Eigen/Dense>
+
+#include <vector>
+
+namespace pwmerge {
+
+struct CoreSpace {
+  Eigen::MatrixXd u_b;                 // m x p, orthonormal columns
+  Eigen::MatrixXd v_a;                 // n x q, orthonormal columns
+  std::vector<Eigen::MatrixXd> cores;  // one p x q matrix per expert, in input order
+
+  // dW = U_B M V_A^T as a dense m x n matrix.
+  Eigen::MatrixXd reconstruct_dense(const Eigen::MatrixXd& merged_core) const;
+  // The same update as factors: B' = U_B M (m x q), A' = V_A^T (q x n).
+  LowRankUpdate reconstruct_factors(const Eigen::MatrixXd& merged_core) const;
+};
+
+CoreSpace build_core_space(const std::vector<ExpertFactors>& experts);
+
+// Orthonormal basis of the column space of `stack` (rows >= 1): thin SVD, sign convention.
+Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack);
+// Flips columns so that each column's largest-magnitude entry is positive (lowest index on ties).
+void apply_sign_convention(Eigen::MatrixXd& basis);
+
+}  // namespace pwmerge

@@ -1,0 +1,73 @@
+// pwmerge/synth.h — synthetic GR00T-N1.5-shaped banks for examples, tests and benchmarks.
+//
+// synthesize() writes
+//   OUT/base/      config.json, model-0000{1,2,3}-of-00003.safetensors + index,
+//                  experiment_cfg/metadata.json
+//   OUT/experts/expert-NN/   adapter_config.json + adapter_model.safetensors as the GR00T
+//                  fine-tuning script saves them (F32 factors, keys base_model.model.<module>
+//                  .lora_{A,B}.weight, explicit target_modules list), plus a copy of the
+//                  base's experiment_cfg/metadata.json.
+// Profiles: "gr00t-n1.5" has the real names and shapes of the N1.5 action head
+// (formats.md section 3); "gr00t-n1.5-tiny" keeps every name and divides every width by 16.
+// Shard 3 holds only the frozen, category-specific action interface and the embeddings, so
+// a merge never needs to rewrite it.
+//
+// Task structure (so routing has something real to find): the 2048-wide vision-language
+// context space (128 wide in tiny) holds one 8-dimensional task subspace per expert, built
+// from 4 directions shared by a group of three consecutive experts (as LIBERO tasks share
+// objects) and 4 directions of its own. Each expert's lora_A rows on the cross-attention
+// key/value projections (even DiT blocks, attn1.to_k / attn1.to_v) lie in its task subspace
+// (plus 5% isotropic noise); every other factor is uniform noise of matching scale.
+// Everything is deterministic for a seed (a portable xoshiro256** generator, no libm calls).
+#pragma once
+
+#include <pwmerge/formats/dtype.h>
+#include <pwmerge/formats/safetensors.h>
+
+#include <Eigen/Dense>
+
+#include <string>
+#include <vector>
+
+namespace pwmerge {
+
+enum class SynthLayout { kAllLinear, kQkv };
+
+struct SynthOptions {
+  std::string profile = "gr00t-n1.5-tiny";  // gr00t-n1.5 | gr00t-n1.5-tiny
+  std::size_t experts = 4;
+  std::uint64_t rank = 8;
+  double alpha = 16;
+  SynthLayout layout = SynthLayout::kAllLinear;
+  Dtype base_dtype = Dtype::kBF16;  // F32 or BF16
+  std::uint64_t seed = 0;
+  std::string out_dir;
+  bool force = false;
+
+  bool is_valid(std::string* error) const;
+};
+
+struct SynthTensor {
+  std::string name;
+  Shape shape;
+  std::size_t shard;  // 0-based
+};
+
+// Width divisor of a profile (1 or 16); throws kUsage for an unknown profile name.
+std::uint64_t profile_divisor(const std::string& profile);
+std::vector<SynthTensor> gr00t_action_head_tensors(std::uint64_t divisor);
+// The adapted modules of a layout, in a fixed order (all-linear: 120, qkv: 60).
+std::vector<std::string> gr00t_adapted_modules(SynthLayout layout);
+// Orthonormal basis (context width x 8) of expert t's task subspace.
+Eigen::MatrixXd synth_task_basis(std::uint64_t divisor, std::size_t expert, std::uint64_t seed);
+
+struct SynthReport {
+  std::string base_dir;
+  std::vector<std::string> expert_dirs;
+  std::uint64_t base_tensor_bytes = 0;
+  std::size_t adapted_modules = 0;
+};
+
+SynthReport synthesize(const SynthOptions& options);
+
+}  // namespace pwmerge

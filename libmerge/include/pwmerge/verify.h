@@ -1,0 +1,30 @@
+// pwmerge/verify.h — re-checks a merged output against its manifest and its base.
+//
+// Checks, each adding a problem line when it fails:
+//  * pwmerge.json exists and parses; every output file it lists exists with the recorded
+//    size and sha256, and no unlisted file sits beside them;
+//  * the base given is the base the output was made from (sha256 of every base file);
+//  * the manifest says the frozen interface was enforced and verified;
+//  * every frozen tensor of the base is bit-identical in a checkpoint output (dtype, shape,
+//    bytes), no adapter output puts a LoRA on a frozen tensor, and every frozen file equals
+//    the base's byte for byte.
+// Contract: verify_output() throws only for unreadable inputs that prevent checking at all
+// (kIo / kFormat); findings are returned, never thrown.
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace pwmerge {
+
+struct VerifyReport {
+  std::vector<std::string> problems;
+  std::size_t files_checked = 0;
+  std::size_t frozen_tensors_checked = 0;
+  std::size_t frozen_files_checked = 0;
+  bool ok() const { return problems.empty(); }
+};
+
+VerifyReport verify_output(const std::string& base_folder, const std::string& merged_folder);
+
+}  // namespace pwmerge

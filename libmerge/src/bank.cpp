@@ -1,0 +1,131 @@
+#include <pwmerge/bank.h>
+
+#include <pwmerge/error.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <map>
+
+namespace pwmerge {
+namespace fs = std::filesystem;
+namespace {
+
+using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+Eigen::MatrixXd read_factor(const SafetensorsFile& file, const TensorInfo& t) {
+  std::vector<double> values(static_cast<std::size_t>(t.numel()));
+  decode_to_double(t.dtype, file.data(t), values);
+  for (std::size_t i = 0; i < values.size(); ++i)
+    if (!std::isfinite(values[i]))
+      throw Error(ErrorCategory::kNumeric, file.path(), t.name, Error::kNoOffset,
+                  "element " + std::to_string(i) + " is " + std::to_string(values[i]) + "; LoRA factors must be finite");
+  return Eigen::Map<const RowMajor>(values.data(), static_cast<Eigen::Index>(t.shape[0]), static_cast<Eigen::Index>(t.shape[1]));
+}
+
+}  // namespace
+
+std::uint64_t BankModule::total_rank() const {
+  std::uint64_t r = 0;
+  for (const auto& e : entries) r += e.lora->rank();
+  return r;
+}
+
+std::vector<std::string> list_expert_folders(const std::string& folder) {
+  std::error_code ec;
+  if (!fs::is_directory(folder, ec)) throw_error(ErrorCategory::kIo, folder, "is not a folder of experts");
+  std::vector<std::string> out;
+  for (const auto& entry : fs::directory_iterator(folder, fs::directory_options::follow_directory_symlink))
+    if (fs::is_directory(entry.path(), ec)) out.push_back(entry.path().string());  // follows symlinks
+  std::sort(out.begin(), out.end());
+  if (out.empty()) throw_error(ErrorCategory::kUsage, folder, "holds no expert folders");
+  return out;
+}
+
+std::vector<const PeftAdapter*> ExpertBank::expert_pointers() const {
+  std::vector<const PeftAdapter*> out;
+  for (const auto& e : experts_) out.push_back(&e);
+  return out;
+}
+
+ExpertBank ExpertBank::build(std::vector<PeftAdapter> experts, const Checkpoint* base) {
+  if (experts.empty()) throw_error(ErrorCategory::kUsage, "", "no experts given");
+  ExpertBank bank;
+  bank.experts_ = std::move(experts);
+  std::map<std::string, std::size_t> seen_names;
+  for (std::size_t i = 0; i < bank.experts_.size(); ++i) {
+    const PeftAdapter& e = bank.experts_[i];
+    e.require_mergeable();
+    if (auto [it, fresh] = seen_names.emplace(e.name(), i); !fresh)
+      throw_error(ErrorCategory::kUsage, e.folder(), "expert name '" + e.name() + "' is also the name of " + bank.experts_[it->second].folder());
+  }
+
+  std::map<std::string, BankModule> modules;
+  for (std::size_t i = 0; i < bank.experts_.size(); ++i) {
+    const PeftAdapter& e = bank.experts_[i];
+    const bool fifo = e.config().fan_in_fan_out;
+    for (const LoraModule& m : e.modules()) {
+      // Shape of the update in the stored layout of the base weight.
+      const std::uint64_t out = m.b->shape[0], in = m.a->shape[1];
+      const std::uint64_t rows = fifo ? in : out, cols = fifo ? out : in;
+      BankModule& bm = modules[m.module];
+      const bool first = bm.entries.empty();
+      if (first) {
+        bm.module = m.module;
+        bm.base_tensor = m.module + ".weight";
+        bm.rows = rows;
+        bm.cols = cols;
+        bm.fan_in_fan_out = fifo;
+      } else if (bm.rows != rows || bm.cols != cols || bm.fan_in_fan_out != fifo) {
+        const auto& other = bank.experts_[bm.entries.front().expert];
+        throw Error(ErrorCategory::kShape, e.weights().path(), m.a->name, Error::kNoOffset,
+                    "expert '" + e.name() + "' updates " + m.module + " as [" + std::to_string(rows) + ", " + std::to_string(cols) +
+                        "]" + (fifo ? " (fan_in_fan_out)" : "") + " but expert '" + other.name() + "' as [" + std::to_string(bm.rows) +
+                        ", " + std::to_string(bm.cols) + "]" + (bm.fan_in_fan_out ? " (fan_in_fan_out)" : ""));
+      }
+      const double scale = e.config().scale_for(m.module);
+      if (!std::isfinite(scale) || scale == 0.0)
+        throw Error(ErrorCategory::kConfig, e.config().source, m.module, Error::kNoOffset,
+                    "scale alpha/r is " + std::to_string(scale) + "; it must be finite and non-zero");
+      bm.entries.push_back({i, &m, scale});
+    }
+  }
+
+  for (auto& [name, bm] : modules) {
+    if (base) {
+      const TensorLocation* where = base->find(bm.base_tensor);
+      const PeftAdapter& e = bank.experts_[bm.entries.front().expert];
+      if (!where)
+        throw Error(ErrorCategory::kShape, e.folder(), bm.base_tensor, Error::kNoOffset,
+                    "expert '" + e.name() + "' adapts " + name + " but the base checkpoint " + base->folder() + " has no tensor " + bm.base_tensor);
+      const TensorInfo& t = *where->tensor;
+      if (t.shape.size() != 2 || t.shape[0] != bm.rows || t.shape[1] != bm.cols)
+        throw Error(ErrorCategory::kShape, e.folder(), bm.base_tensor, Error::kNoOffset,
+                    "expert '" + e.name() + "' makes an update of shape [" + std::to_string(bm.rows) + ", " + std::to_string(bm.cols) +
+                        "] but the base tensor is " + shape_to_string(t.shape));
+      if (!is_floating(t.dtype))
+        throw Error(ErrorCategory::kDtype, base->folder(), bm.base_tensor, Error::kNoOffset,
+                    "base tensor has dtype " + std::string(dtype_name(t.dtype)) + "; only F32, F16, BF16 and F64 weights can be merged");
+    }
+    bank.modules_.push_back(std::move(bm));
+  }
+  return bank;
+}
+
+ExpertFactors ExpertBank::load(const BankModule& module, const ModuleEntry& entry) const {
+  const PeftAdapter& e = experts_[entry.expert];
+  Eigen::MatrixXd lora_a = read_factor(e.weights(), *entry.lora->a);  // r x in
+  Eigen::MatrixXd lora_b = read_factor(e.weights(), *entry.lora->b);  // out x r
+  if (module.fan_in_fan_out) return {entry.scale * lora_a.transpose(), lora_b.transpose()};
+  return {entry.scale * lora_b, std::move(lora_a)};
+}
+
+std::vector<std::string> ExpertBank::modules_of(std::size_t expert) const {
+  std::vector<std::string> out;
+  for (const auto& m : modules_)
+    for (const auto& e : m.entries)
+      if (e.expert == expert) out.push_back(m.module);
+  return out;
+}
+
+}  // namespace pwmerge

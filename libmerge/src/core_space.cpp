@@ -1,0 +1,99 @@
+#include <pwmerge/core_space.h>
+
+#include <pwmerge/error.h>
+
+namespace pwmerge {
+
+void apply_sign_convention(Eigen::MatrixXd& basis) {
+  for (Eigen::Index j = 0; j < basis.cols(); ++j) {
+    Eigen::Index best = 0;
+    double best_abs = -1.0;
+    for (Eigen::Index i = 0; i < basis.rows(); ++i) {
+      const double v = std::abs(basis(i, j));
+      if (v > best_abs) {  // strict: the lowest index wins ties
+        best_abs = v;
+        best = i;
+      }
+    }
+    if (basis(best, j) < 0) basis.col(j) = -basis.col(j);
+  }
+}
+
+Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack) {
+  const Eigen::Index m = stack.rows(), r = stack.cols();
+  Eigen::MatrixXd basis;
+  if (m > r) {
+    // stack = Q R, SVD(R) = U S V^T  =>  left singular vectors of stack are Q U.
+    Eigen::HouseholderQR<Eigen::MatrixXd> qr(stack);
+    const Eigen::MatrixXd rfac = qr.matrixQR().topRows(r).triangularView<Eigen::Upper>();
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
+    basis = qr.householderQ() * (Eigen::MatrixXd(m, r) << svd.matrixU(), Eigen::MatrixXd::Zero(m - r, r)).finished();
+  } else {
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(stack, Eigen::ComputeFullU);
+    basis = svd.matrixU();  // m x m, p = min(m, R) = m
+  }
+  apply_sign_convention(basis);
+  return basis;
+}
+
+CoreSpace build_core_space(const std::vector<ExpertFactors>& experts) {
+  PWM_ASSERT(!experts.empty());
+  const Eigen::Index m = experts.front().b.rows(), n = experts.front().a.cols();
+  Eigen::Index total = 0;
+  for (const auto& e : experts) {
+    PWM_ASSERT(e.b.rows() == m && e.a.cols() == n && e.b.cols() == e.a.rows());
+    total += e.b.cols();
+  }
+  Eigen::MatrixXd b_stack(m, total), a_stack_t(n, total);
+  for (Eigen::Index at = 0; const auto& e : experts) {
+    b_stack.middleCols(at, e.b.cols()) = e.b;
+    a_stack_t.middleCols(at, e.a.rows()) = e.a.transpose();
+    at += e.b.cols();
+  }
+  CoreSpace space;
+  space.u_b = orthonormal_column_basis(b_stack);
+  // The row space of A is the column space of A^T; working on the transpose is what makes the
+  // thin SVD of the wide stack cheap.
+  space.v_a = orthonormal_column_basis(a_stack_t);
+  space.cores.reserve(experts.size());
+  for (const auto& e : experts) space.cores.push_back((space.u_b.transpose() * e.b) * (e.a * space.v_a));
+  return space;
+}
+
+Eigen::MatrixXd CoreSpace::reconstruct_dense(const Eigen::MatrixXd& merged_core) const {
+  return u_b * merged_core * v_a.transpose();
+}
+
+LowRankUpdate CoreSpace::reconstruct_factors(const Eigen::MatrixXd& merged_core) const {
+  return {u_b * merged_core, v_a.transpose()};
+}
+
+LowRankUpdate truncate_update(const LowRankUpdate& update, Eigen::Index rank, TruncationReport* report) {
+  PWM_ASSERT(rank >= 1);
+  // B = Qb Rb, A^T = Qa Ra  =>  B A = Qb (Rb Ra^T) Qa^T; the SVD of the small core gives the rest.
+  const Eigen::MatrixXd qb = orthonormal_column_basis(update.b);
+  const Eigen::MatrixXd qa = orthonormal_column_basis(update.a.transpose());
+  const Eigen::MatrixXd core = (qb.transpose() * update.b) * (update.a * qa);
+  Eigen::JacobiSVD<Eigen::MatrixXd> svd(core, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  const Eigen::VectorXd& s = svd.singularValues();
+  const Eigen::Index keep = std::min<Eigen::Index>(rank, s.size());
+  Eigen::MatrixXd u = svd.matrixU().leftCols(keep), v = svd.matrixV().leftCols(keep);
+  // Deterministic signs for the kept singular pairs: fix u's convention and mirror it on v.
+  for (Eigen::Index j = 0; j < keep; ++j) {
+    Eigen::Index best = 0;
+    for (Eigen::Index i = 1; i < u.rows(); ++i)
+      if (std::abs(u(i, j)) > std::abs(u(best, j))) best = i;
+    if (u(best, j) < 0) {
+      u.col(j) = -u.col(j);
+      v.col(j) = -v.col(j);
+    }
+  }
+  if (report) {
+    const double total = s.squaredNorm();
+    report->kept = keep;
+    report->dropped_energy_fraction = total > 0 ? s.tail(s.size() - keep).squaredNorm() / total : 0.0;
+  }
+  return {qb * u * s.head(keep).asDiagonal(), v.transpose() * qa.transpose()};
+}
+
+}  // namespace pwmerge

@@ -1,0 +1,168 @@
+#include <pwmerge/interface.h>
+
+#include <pwmerge/error.h>
+#include <pwmerge/formats/gr00t_metadata.h>
+#include <pwmerge/formats/mapped_file.h>
+#include <pwmerge/formats/sha256.h>
+#include <pwmerge/formats/limits.h>
+
+#include <filesystem>
+
+namespace pwmerge {
+namespace fs = std::filesystem;
+
+bool glob_match(std::string_view pattern, std::string_view text) {
+  // Iterative wildcard matching with single-star backtracking: linear in practice.
+  std::size_t p = 0, t = 0, star = std::string_view::npos, mark = 0;
+  while (t < text.size()) {
+    if (p < pattern.size() && (pattern[p] == '?' || pattern[p] == text[t])) {
+      ++p;
+      ++t;
+    } else if (p < pattern.size() && pattern[p] == '*') {
+      star = p++;
+      mark = t;
+    } else if (star != std::string_view::npos) {
+      p = star + 1;
+      t = ++mark;
+    } else {
+      return false;
+    }
+  }
+  while (p < pattern.size() && pattern[p] == '*') ++p;
+  return p == pattern.size();
+}
+
+bool InterfaceProfile::is_frozen_tensor(std::string_view tensor_name) const {
+  for (const auto& g : frozen_tensors)
+    if (glob_match(g, tensor_name)) return true;
+  return false;
+}
+
+Json InterfaceProfile::to_json() const {
+  return Json{{"name", name}, {"frozen_tensors", frozen_tensors}, {"frozen_files", frozen_files}};
+}
+
+InterfaceProfile builtin_gr00t_n15_profile() {
+  InterfaceProfile p;
+  p.name = "gr00t-n1.5";
+  p.frozen_tensors = {"action_head.action_encoder.*", "action_head.action_decoder.*", "action_head.state_encoder.*"};
+  p.frozen_files = {std::string(kGr00tMetadataPath)};
+  return p;
+}
+
+InterfaceProfile parse_profile(const Json& document, const std::string& source) {
+  if (!document.is_object()) throw_error(ErrorCategory::kConfig, source, "interface profile must be a JSON object");
+  InterfaceProfile p;
+  const auto name = document.find("name");
+  if (name == document.end()) throw_error(ErrorCategory::kConfig, source, "interface profile needs a 'name'");
+  p.name = json_string(*name, source, "name");
+  for (const char* field : {"frozen_tensors", "frozen_files"}) {
+    const auto it = document.find(field);
+    if (it == document.end()) continue;
+    if (!it->is_array()) throw_error(ErrorCategory::kConfig, source, std::string("field '") + field + "' must be a list of strings");
+    auto& list = std::string_view(field) == "frozen_tensors" ? p.frozen_tensors : p.frozen_files;
+    for (const auto& v : *it) {
+      const std::string& s = json_string(v, source, std::string(field) + "[]");
+      if (s.empty()) throw_error(ErrorCategory::kConfig, source, std::string("field '") + field + "' holds an empty entry");
+      if (list.data() == p.frozen_files.data() && (s.front() == '/' || s.find("..") != std::string::npos))
+        throw_error(ErrorCategory::kConfig, source, "frozen file '" + s + "' must be a relative path inside the checkpoint");
+      list.push_back(s);
+    }
+  }
+  if (p.empty()) throw_error(ErrorCategory::kConfig, source, "interface profile freezes nothing; use --interface none instead");
+  return p;
+}
+
+InterfaceProfile resolve_profile(const std::string& spec, const std::string* base_folder,
+                                 const std::vector<const PeftAdapter*>& experts) {
+  if (spec == "none") return {};
+  if (spec == "gr00t-n1.5") return builtin_gr00t_n15_profile();
+  if (spec == "auto") {
+    std::error_code ec;
+    bool gr00t = false;
+    if (base_folder) {
+      gr00t = fs::exists(fs::path(*base_folder) / kGr00tMetadataPath, ec);
+    } else {
+      for (const auto* e : experts)
+        gr00t = gr00t || fs::exists(fs::path(e->folder()) / kGr00tMetadataPath, ec);
+    }
+    return gr00t ? builtin_gr00t_n15_profile() : InterfaceProfile{};
+  }
+  return parse_profile(read_json_file(spec), spec);
+}
+
+void check_experts(const InterfaceProfile& profile, const std::string* base_folder, const Checkpoint* base,
+                   const std::vector<const PeftAdapter*>& experts) {
+  if (profile.empty()) return;
+  for (const auto* e : experts) {
+    for (const auto& m : e->modules()) {
+      const std::string weight = m.module + ".weight";
+      if (profile.is_frozen_tensor(weight) || profile.is_frozen_tensor(m.module))
+        throw Error(ErrorCategory::kInterface, e->folder(), weight, Error::kNoOffset,
+                    "expert '" + e->name() + "' puts a LoRA on a tensor of the frozen action interface (" + profile.name + ")");
+    }
+    for (const auto& s : e->saved_tensors())
+      if (profile.is_frozen_tensor(s.name))
+        throw Error(ErrorCategory::kInterface, e->folder(), s.name, Error::kNoOffset,
+                    "expert '" + e->name() + "' saves a replacement (modules_to_save) of a frozen action-interface tensor (" + profile.name + ")");
+    if (base && !e->config().modules_to_save.empty())
+      for (const auto& shard : base->shards())
+        for (const auto& t : shard.tensors())
+          if (profile.is_frozen_tensor(t.name) && e->config().saves_module_of(t.name))
+            throw Error(ErrorCategory::kInterface, e->folder(), t.name, Error::kNoOffset,
+                        "expert '" + e->name() + "' lists modules_to_save covering a frozen action-interface tensor (" + profile.name + ")");
+    for (const auto& file : profile.frozen_files) {
+      const fs::path expert_file = fs::path(e->folder()) / file;
+      std::error_code ec;
+      if (!fs::exists(expert_file, ec))
+        throw_error(ErrorCategory::kInterface, e->folder(),
+                    "expert '" + e->name() + "' has no " + file + "; the frozen action interface (" + profile.name +
+                        ") requires it to equal the base's");
+      if (!base_folder) continue;
+      const fs::path base_file = fs::path(*base_folder) / file;
+      if (!fs::exists(base_file, ec))
+        throw_error(ErrorCategory::kInterface, *base_folder, "base has no " + file + ", which the interface profile " + profile.name + " freezes");
+      const std::string a = read_small_file(base_file.string(), limits::kMaxJsonFileBytes);
+      const std::string b = read_small_file(expert_file.string(), limits::kMaxJsonFileBytes);
+      if (a == b) continue;
+      std::string where;
+      if (file == kGr00tMetadataPath) {
+        const auto ma = parse_gr00t_metadata(parse_json_strict(a, base_file.string()), base_file.string());
+        const auto mb = parse_gr00t_metadata(parse_json_strict(b, expert_file.string()), expert_file.string());
+        where = first_metadata_difference(ma.document, mb.document);
+        where = where.empty() ? " (same values, different bytes)" : " at statistic " + where;
+      }
+      throw_error(ErrorCategory::kInterface, expert_file.string(),
+                  "expert '" + e->name() + "' differs from the base's " + file + where +
+                      "; merged experts must share the base's normalization");
+    }
+  }
+}
+
+Json FrozenDigest::to_json() const { return Json{{"name", name}, {"sha256", sha256}}; }
+
+std::vector<FrozenDigest> frozen_tensor_digests(const InterfaceProfile& profile, const Checkpoint& checkpoint) {
+  std::vector<FrozenDigest> out;
+  for (const auto& shard : checkpoint.shards())
+    for (const auto& t : shard.tensors()) {
+      if (!profile.is_frozen_tensor(t.name)) continue;
+      Sha256 h;
+      h.update(std::string(dtype_name(t.dtype)) + "|" + shape_to_string(t.shape) + "|");
+      h.update(shard.data(t));
+      out.push_back({t.name, h.hex_digest()});
+    }
+  std::sort(out.begin(), out.end(), [](const FrozenDigest& a, const FrozenDigest& b) { return a.name < b.name; });
+  return out;
+}
+
+std::vector<FrozenDigest> frozen_file_digests(const InterfaceProfile& profile, const std::string& folder) {
+  std::vector<FrozenDigest> out;
+  for (const auto& file : profile.frozen_files) {
+    const fs::path p = fs::path(folder) / file;
+    std::error_code ec;
+    if (fs::exists(p, ec)) out.push_back({file, sha256_file(p.string())});
+  }
+  return out;
+}
+
+}  // namespace pwmerge

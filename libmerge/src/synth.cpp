@@ -1,0 +1,374 @@
+#include <pwmerge/synth.h>
+
+#include <pwmerge/error.h>
+#include <pwmerge/formats/checkpoint.h>
+#include <pwmerge/formats/gr00t_metadata.h>
+#include <pwmerge/formats/json.h>
+#include <pwmerge/formats/output.h>
+#include <pwmerge/formats/peft.h>
+#include <pwmerge/formats/safetensors_writer.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+
+namespace pwmerge {
+namespace fs = std::filesystem;
+namespace {
+
+constexpr std::size_t kTaskDims = 8;
+constexpr std::size_t kSharedDims = 4;
+constexpr std::size_t kGroupSize = 3;
+constexpr std::size_t kDitBlocks = 16;
+constexpr std::size_t kVlBlocks = 4;
+constexpr std::size_t kCategories = 32;
+
+// xoshiro256** seeded through splitmix64: portable, fast, identical on every platform.
+class Rng {
+ public:
+  explicit Rng(std::uint64_t seed) {
+    for (auto& s : state_) {
+      seed += 0x9E3779B97F4A7C15ull;
+      std::uint64_t z = seed;
+      z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+      z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+      s = z ^ (z >> 31);
+    }
+  }
+  std::uint64_t next() {
+    const std::uint64_t result = rotl(state_[1] * 5, 7) * 9;
+    const std::uint64_t t = state_[1] << 17;
+    state_[2] ^= state_[0];
+    state_[3] ^= state_[1];
+    state_[1] ^= state_[2];
+    state_[0] ^= state_[3];
+    state_[2] ^= t;
+    state_[3] = rotl(state_[3], 45);
+    return result;
+  }
+  // Uniform in [-1, 1).
+  double uniform() { return static_cast<double>(next() >> 11) * 0x1p-52 - 1.0; }
+
+ private:
+  static std::uint64_t rotl(std::uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+  std::uint64_t state_[4];
+};
+
+std::uint64_t fnv1a(std::string_view text) {
+  std::uint64_t h = 0xcbf29ce484222325ull;
+  for (unsigned char c : text) h = (h ^ c) * 0x100000001b3ull;
+  return h;
+}
+
+Rng rng_for(std::uint64_t seed, std::string_view name, std::uint64_t stream) {
+  return Rng(seed * 0x2545F4914F6CDD1Dull ^ fnv1a(name) ^ (stream * 0x9E3779B97F4A7C15ull));
+}
+
+struct Widths {
+  std::uint64_t hidden, context, ff, vl_ff, out, timestep, positions;
+  explicit Widths(std::uint64_t d)
+      : hidden(1536 / d), context(2048 / d), ff(6144 / d), vl_ff(8192 / d), out(1024 / d), timestep(256 / d), positions(1024 / d) {}
+};
+
+bool ends_with(std::string_view s, std::string_view suffix) {
+  return s.size() >= suffix.size() && s.substr(s.size() - suffix.size()) == suffix;
+}
+
+// Initial value of a base tensor element: the scale mimics a trained network's statistics.
+double base_scale(const SynthTensor& t) {
+  if (ends_with(t.name, ".bias") || ends_with(t.name, ".b")) return 0.01;
+  if (t.name.find("norm") != std::string::npos && t.shape.size() == 1) return 0.05;
+  if (t.name.find("future_tokens") != std::string::npos || t.name.find("position_embedding") != std::string::npos) return 0.02;
+  const std::uint64_t fan_in = t.shape.size() == 3 ? t.shape[1] : t.shape.back();
+  return std::sqrt(3.0 / static_cast<double>(fan_in));
+}
+
+void write_base_shards(const std::string& base_dir, std::uint64_t divisor, const SynthOptions& options, SynthReport& report) {
+  const auto tensors = gr00t_action_head_tensors(divisor);
+  std::size_t shard_count = 0;
+  for (const auto& t : tensors) shard_count = std::max(shard_count, t.shard + 1);
+  std::vector<std::pair<std::string, std::string>> weight_map;
+  std::uint64_t total = 0;
+  const unsigned bytes_per = dtype_bits(options.base_dtype) / 8;
+  for (std::size_t s = 0; s < shard_count; ++s) {
+    std::vector<TensorPlan> plans;
+    std::vector<const SynthTensor*> by_plan;
+    for (const auto& t : tensors)
+      if (t.shard == s) plans.push_back({t.name, options.base_dtype, t.shape});
+    plans = reference_order(std::move(plans));
+    const std::string shard_name = shard_file_name(s + 1, shard_count);
+    SafetensorsWriter writer((fs::path(base_dir) / shard_name).string(), plans);
+    for (const auto& plan : writer.tensors()) {
+      const SynthTensor& t = *std::find_if(tensors.begin(), tensors.end(), [&](const SynthTensor& x) { return x.name == plan.name; });
+      const double scale = base_scale(t);
+      const bool layer_norm_weight = t.name.find("norm") != std::string::npos && ends_with(t.name, ".weight") && t.shape.size() == 1;
+      Rng rng = rng_for(options.seed, t.name, 0);
+      const std::uint64_t n = checked_numel(t.shape, t.name);
+      std::vector<std::byte> bytes(static_cast<std::size_t>(n) * bytes_per);
+      for (std::uint64_t i = 0; i < n; ++i) {
+        const float v = static_cast<float>((layer_norm_weight ? 1.0 : 0.0) + scale * rng.uniform());
+        if (options.base_dtype == Dtype::kBF16) {
+          const std::uint16_t h = float_to_bf16(v);
+          std::memcpy(bytes.data() + 2 * i, &h, 2);
+        } else {
+          std::memcpy(bytes.data() + 4 * i, &v, 4);
+        }
+      }
+      writer.write_tensor(t.name, bytes);
+      weight_map.emplace_back(t.name, shard_name);
+      total += bytes.size();
+    }
+    writer.finish();
+  }
+  write_text_file((fs::path(base_dir) / kIndexFileName).string(), make_index_json(total, weight_map));
+  report.base_tensor_bytes = total;
+}
+
+std::string config_json(std::uint64_t divisor, Dtype dtype) {
+  const Widths w(divisor);
+  Json dit = {{"num_layers", kDitBlocks}, {"num_attention_heads", 32}, {"attention_head_dim", w.hidden / 32},
+              {"cross_attention_dim", w.context}, {"output_dim", w.out}, {"interleave_self_attention", true},
+              {"norm_type", "ada_norm"}, {"dropout", 0.2}, {"final_dropout", true}, {"positional_embeddings", nullptr}};
+  Json vl = {{"num_layers", kVlBlocks}, {"num_attention_heads", 32}, {"attention_head_dim", w.context / 32},
+             {"dropout", 0.2}, {"final_dropout", true}, {"positional_embeddings", nullptr}};
+  Json head = {{"action_dim", 32}, {"action_horizon", 16}, {"add_pos_embed", true}, {"backbone_embedding_dim", w.context},
+               {"hidden_size", w.out}, {"input_embedding_dim", w.hidden}, {"max_action_dim", 32}, {"max_state_dim", 64},
+               {"model_dtype", "float32"}, {"num_target_vision_tokens", 32}, {"tune_diffusion_model", true},
+               {"tune_projector", true}, {"use_vlln", true}, {"diffusion_model_cfg", dit}, {"vl_self_attention_cfg", vl}};
+  Json config = {{"action_dim", 32}, {"action_horizon", 16}, {"architectures", {"GR00T_N1_5"}}, {"hidden_size", w.context},
+                 {"model_dtype", "float32"}, {"model_type", "gr00t_n1_5"},
+                 {"torch_dtype", dtype == Dtype::kBF16 ? "bfloat16" : "float32"}, {"action_head_cfg", head},
+                 {"pwmerge_synthetic", true}};
+  return config.dump(2) + "\n";
+}
+
+std::string metadata_json(std::uint64_t seed) {
+  Rng rng = rng_for(seed, "experiment_cfg/metadata.json", 0);
+  auto stats = [&](std::size_t dims) {
+    Json s = Json::object();
+    std::vector<double> mx, mn, mean, sd, q01, q99;
+    for (std::size_t i = 0; i < dims; ++i) {
+      const double centre = 0.5 * rng.uniform(), spread = 0.5 + 0.25 * (rng.uniform() + 1.0);
+      // Rounded to 1e-6 so the numbers print the same everywhere.
+      auto r6 = [](double v) { return std::round(v * 1e6) / 1e6; };
+      mx.push_back(r6(centre + spread));
+      mn.push_back(r6(centre - spread));
+      mean.push_back(r6(centre));
+      sd.push_back(r6(spread / 2));
+      q01.push_back(r6(centre - 0.95 * spread));
+      q99.push_back(r6(centre + 0.95 * spread));
+    }
+    return Json{{"max", mx}, {"min", mn}, {"mean", mean}, {"std", sd}, {"q01", q01}, {"q99", q99}};
+  };
+  Json modality = {{"absolute", true}, {"rotation_type", nullptr}, {"continuous", true}};
+  Json arm = modality, gripper = modality;
+  arm["shape"] = {7};
+  gripper["shape"] = {1};
+  Json entry = {
+      {"statistics", {{"state", {{"single_arm", stats(7)}, {"gripper", stats(1)}}}, {"action", {{"single_arm", stats(7)}, {"gripper", stats(1)}}}}},
+      {"modalities", {{"video", {{"ego_view", {{"resolution", {256, 256}}, {"channels", 3}, {"fps", 20.0}}}}},
+                      {"state", {{"single_arm", arm}, {"gripper", gripper}}},
+                      {"action", {{"single_arm", arm}, {"gripper", gripper}}}}},
+      {"embodiment_tag", "new_embodiment"}};
+  return Json{{"new_embodiment", entry}}.dump(4);
+}
+
+using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+std::vector<std::byte> f32_bytes(const RowMajor& m) {
+  std::vector<std::byte> out(static_cast<std::size_t>(m.size()) * 4);
+  for (Eigen::Index i = 0; i < m.size(); ++i) {
+    const float v = static_cast<float>(m.data()[i]);
+    std::memcpy(out.data() + 4 * i, &v, 4);
+  }
+  return out;
+}
+
+bool is_cross_attention_kv(const std::string& module) {
+  // action_head.model.transformer_blocks.<even>.attn1.to_{k,v}
+  const std::string prefix = "action_head.model.transformer_blocks.";
+  if (module.rfind(prefix, 0) != 0) return false;
+  const std::size_t block = std::stoul(module.substr(prefix.size()));
+  return block % 2 == 0 && (ends_with(module, "attn1.to_k") || ends_with(module, "attn1.to_v"));
+}
+
+void write_expert(const std::string& dir, std::size_t expert, std::uint64_t divisor, const SynthOptions& options,
+                  const std::string& metadata) {
+  const auto tensors = gr00t_action_head_tensors(divisor);
+  const auto modules = gr00t_adapted_modules(options.layout);
+  const Eigen::MatrixXd basis = synth_task_basis(divisor, expert, options.seed);
+  const auto r = static_cast<Eigen::Index>(options.rank);
+  std::vector<TensorPlan> plans;
+  std::vector<std::vector<std::byte>> data;
+  for (const auto& module : modules) {
+    const SynthTensor& base = *std::find_if(tensors.begin(), tensors.end(), [&](const SynthTensor& t) { return t.name == module + ".weight"; });
+    const auto out = static_cast<Eigen::Index>(base.shape[0]), in = static_cast<Eigen::Index>(base.shape[1]);
+    Rng rng = rng_for(options.seed, module, 1000 + expert);
+    RowMajor a(r, in), b(out, r);
+    const double a_scale = std::sqrt(3.0 / static_cast<double>(in));
+    for (Eigen::Index i = 0; i < a.size(); ++i) a.data()[i] = a_scale * rng.uniform();
+    if (is_cross_attention_kv(module)) {
+      // Rows in the task subspace: coefficients of unit-norm-ish rows, plus 5% noise.
+      RowMajor coeff(r, static_cast<Eigen::Index>(kTaskDims));
+      for (Eigen::Index i = 0; i < coeff.size(); ++i) coeff.data()[i] = rng.uniform() * std::sqrt(3.0 / kTaskDims);
+      a = coeff * basis.transpose() + 0.05 * a;
+    }
+    for (Eigen::Index i = 0; i < b.size(); ++i) b.data()[i] = 0.02 * rng.uniform();
+    const std::string prefix = std::string(kPeftKeyPrefix) + module;
+    plans.push_back({prefix + ".lora_A.weight", Dtype::kF32, {options.rank, static_cast<std::uint64_t>(in)}});
+    data.push_back(f32_bytes(a));
+    plans.push_back({prefix + ".lora_B.weight", Dtype::kF32, {static_cast<std::uint64_t>(out), options.rank}});
+    data.push_back(f32_bytes(b));
+  }
+  const auto ordered = reference_order(plans);
+  SafetensorsWriter writer((fs::path(dir) / kAdapterWeightsName).string(), ordered);
+  for (const auto& p : ordered) {
+    const auto it = std::find_if(plans.begin(), plans.end(), [&](const TensorPlan& x) { return x.name == p.name; });
+    writer.write_tensor(p.name, data[static_cast<std::size_t>(it - plans.begin())]);
+  }
+  writer.finish();
+
+  Json config = {{"alpha_pattern", Json::object()}, {"auto_mapping", nullptr}, {"base_model_name_or_path", "nvidia/GR00T-N1.5-3B"},
+                 {"bias", "none"}, {"fan_in_fan_out", false}, {"inference_mode", true}, {"init_lora_weights", true},
+                 {"layers_pattern", nullptr}, {"layers_to_transform", nullptr}, {"lora_alpha", options.alpha},
+                 {"lora_dropout", 0.1}, {"modules_to_save", nullptr}, {"peft_type", "LORA"}, {"r", options.rank},
+                 {"rank_pattern", Json::object()}, {"revision", nullptr}, {"target_modules", modules},
+                 {"task_type", "CAUSAL_LM"}, {"use_dora", false}, {"use_rslora", false}};
+  write_text_file((fs::path(dir) / kAdapterConfigName).string(), config.dump(2) + "\n");
+  fs::create_directories(fs::path(dir) / "experiment_cfg");
+  write_text_file((fs::path(dir) / kGr00tMetadataPath).string(), metadata);
+}
+
+}  // namespace
+
+bool SynthOptions::is_valid(std::string* error) const {
+  auto fail = [&](const std::string& text) {
+    if (error) *error = text;
+    return false;
+  };
+  if (profile != "gr00t-n1.5" && profile != "gr00t-n1.5-tiny")
+    return fail("profile = " + profile + ", violated constraint: gr00t-n1.5 or gr00t-n1.5-tiny");
+  if (experts < 1 || experts > 99) return fail("experts = " + std::to_string(experts) + ", violated constraint: 1 <= experts <= 99");
+  const std::uint64_t narrowest = 1536 / profile_divisor(profile);
+  if (rank < 1 || rank > narrowest)
+    return fail("rank = " + std::to_string(rank) + ", violated constraint: 1 <= rank <= " + std::to_string(narrowest));
+  if (!std::isfinite(alpha) || alpha <= 0) return fail("alpha = " + std::to_string(alpha) + ", violated constraint: alpha > 0");
+  if (base_dtype != Dtype::kF32 && base_dtype != Dtype::kBF16)
+    return fail("base-dtype = " + std::string(dtype_name(base_dtype)) + ", violated constraint: f32 or bf16");
+  if (out_dir.empty()) return fail("out = \"\", violated constraint: an output folder is required");
+  return true;
+}
+
+std::uint64_t profile_divisor(const std::string& profile) {
+  if (profile == "gr00t-n1.5") return 1;
+  if (profile == "gr00t-n1.5-tiny") return 16;
+  throw_error(ErrorCategory::kUsage, "", "unknown profile '" + profile + "' (expected gr00t-n1.5 or gr00t-n1.5-tiny)");
+}
+
+std::vector<SynthTensor> gr00t_action_head_tensors(std::uint64_t d) {
+  const Widths w(d);
+  std::vector<SynthTensor> t;
+  auto linear = [&](const std::string& name, std::uint64_t out, std::uint64_t in, std::size_t shard) {
+    t.push_back({name + ".weight", {out, in}, shard});
+    t.push_back({name + ".bias", {out}, shard});
+  };
+  const std::string ts = "action_head.model.timestep_encoder.timestep_embedder.";
+  linear(ts + "linear_1", w.hidden, w.timestep, 0);
+  linear(ts + "linear_2", w.hidden, w.hidden, 0);
+  for (std::size_t i = 0; i < kDitBlocks; ++i) {
+    const std::string p = "action_head.model.transformer_blocks." + std::to_string(i) + ".";
+    const std::size_t shard = i < kDitBlocks / 2 ? 0 : 1;
+    const std::uint64_t kv_in = i % 2 == 0 ? w.context : w.hidden;  // even blocks cross-attend to VL tokens
+    linear(p + "norm1.linear", 2 * w.hidden, w.hidden, shard);
+    linear(p + "attn1.to_q", w.hidden, w.hidden, shard);
+    linear(p + "attn1.to_k", w.hidden, kv_in, shard);
+    linear(p + "attn1.to_v", w.hidden, kv_in, shard);
+    linear(p + "attn1.to_out.0", w.hidden, w.hidden, shard);
+    linear(p + "ff.net.0.proj", w.ff, w.hidden, shard);
+    linear(p + "ff.net.2", w.hidden, w.ff, shard);
+  }
+  linear("action_head.model.proj_out_1", 2 * w.hidden, w.hidden, 1);
+  linear("action_head.model.proj_out_2", w.out, w.hidden, 1);
+  for (std::size_t j = 0; j < kVlBlocks; ++j) {
+    const std::string p = "action_head.vl_self_attention.transformer_blocks." + std::to_string(j) + ".";
+    t.push_back({p + "norm1.weight", {w.context}, 1});
+    t.push_back({p + "norm1.bias", {w.context}, 1});
+    linear(p + "attn1.to_q", w.context, w.context, 1);
+    linear(p + "attn1.to_k", w.context, w.context, 1);
+    linear(p + "attn1.to_v", w.context, w.context, 1);
+    linear(p + "attn1.to_out.0", w.context, w.context, 1);
+    t.push_back({p + "norm3.weight", {w.context}, 1});
+    t.push_back({p + "norm3.bias", {w.context}, 1});
+    linear(p + "ff.net.0.proj", w.vl_ff, w.context, 1);
+    linear(p + "ff.net.2", w.context, w.vl_ff, 1);
+  }
+  t.push_back({"action_head.vlln.weight", {w.context}, 1});
+  t.push_back({"action_head.vlln.bias", {w.context}, 1});
+  // Shard 3: the category-specific action interface (stored [categories, in, out]) and embeddings.
+  auto category = [&](const std::string& name, std::uint64_t in, std::uint64_t out) {
+    t.push_back({name + ".W", {kCategories, in, out}, 2});
+    t.push_back({name + ".b", {kCategories, out}, 2});
+  };
+  category("action_head.state_encoder.layer1", 64, w.out);
+  category("action_head.state_encoder.layer2", w.out, w.hidden);
+  category("action_head.action_encoder.W1", 32, w.hidden);
+  category("action_head.action_encoder.W2", 2 * w.hidden, w.hidden);
+  category("action_head.action_encoder.W3", w.hidden, w.hidden);
+  category("action_head.action_decoder.layer1", w.out, w.out);
+  category("action_head.action_decoder.layer2", w.out, 32);
+  t.push_back({"action_head.future_tokens.weight", {32, w.hidden}, 2});
+  t.push_back({"action_head.position_embedding.weight", {w.positions, w.hidden}, 2});
+  return t;
+}
+
+std::vector<std::string> gr00t_adapted_modules(SynthLayout layout) {
+  std::vector<std::string> projections = {"attn1.to_q", "attn1.to_k", "attn1.to_v"};
+  if (layout == SynthLayout::kAllLinear)
+    projections.insert(projections.end(), {"attn1.to_out.0", "ff.net.0.proj", "ff.net.2"});
+  std::vector<std::string> out;
+  for (std::size_t i = 0; i < kDitBlocks; ++i)
+    for (const auto& p : projections) out.push_back("action_head.model.transformer_blocks." + std::to_string(i) + "." + p);
+  for (std::size_t j = 0; j < kVlBlocks; ++j)
+    for (const auto& p : projections) out.push_back("action_head.vl_self_attention.transformer_blocks." + std::to_string(j) + "." + p);
+  return out;
+}
+
+Eigen::MatrixXd synth_task_basis(std::uint64_t divisor, std::size_t expert, std::uint64_t seed) {
+  const auto width = static_cast<Eigen::Index>(Widths(divisor).context);
+  Eigen::MatrixXd raw(width, static_cast<Eigen::Index>(kTaskDims));
+  Rng shared = rng_for(seed, "task-group", expert / kGroupSize);
+  Rng own = rng_for(seed, "task-own", expert);
+  for (Eigen::Index i = 0; i < width; ++i)
+    for (Eigen::Index j = 0; j < static_cast<Eigen::Index>(kTaskDims); ++j)
+      raw(i, j) = j < static_cast<Eigen::Index>(kSharedDims) ? shared.uniform() : own.uniform();
+  Eigen::HouseholderQR<Eigen::MatrixXd> qr(raw);
+  return qr.householderQ() * Eigen::MatrixXd::Identity(width, static_cast<Eigen::Index>(kTaskDims));
+}
+
+SynthReport synthesize(const SynthOptions& options) {
+  std::string error;
+  if (!options.is_valid(&error)) throw_error(ErrorCategory::kUsage, "", error);
+  const std::uint64_t divisor = profile_divisor(options.profile);
+  StagedDirectory stage(options.out_dir, options.force);
+  SynthReport report;
+  const std::string base_dir = stage.path_for("base/config.json");
+  fs::path base = fs::path(base_dir).parent_path();
+  write_text_file(base_dir, config_json(divisor, options.base_dtype));
+  write_base_shards(base.string(), divisor, options, report);
+  const std::string metadata = metadata_json(options.seed);
+  write_text_file(stage.path_for(std::string("base/") + std::string(kGr00tMetadataPath)), metadata);
+  for (std::size_t e = 0; e < options.experts; ++e) {
+    char name[32];
+    std::snprintf(name, sizeof name, "expert-%02zu", e);
+    const std::string dir = fs::path(stage.path_for(std::string("experts/") + name + "/x")).parent_path().string();
+    write_expert(dir, e, divisor, options, metadata);
+    report.expert_dirs.push_back((fs::path(options.out_dir) / "experts" / name).string());
+  }
+  report.base_dir = (fs::path(options.out_dir) / "base").string();
+  report.adapted_modules = gr00t_adapted_modules(options.layout).size();
+  stage.commit();
+  return report;
+}
+
+}  // namespace pwmerge

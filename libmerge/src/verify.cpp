@@ -1,0 +1,116 @@
+#include <pwmerge/verify.h>
+
+#include <pwmerge/compiler.h>
+#include <pwmerge/error.h>
+#include <pwmerge/formats/checkpoint.h>
+#include <pwmerge/formats/mapped_file.h>
+#include <pwmerge/formats/peft.h>
+#include <pwmerge/formats/sha256.h>
+#include <pwmerge/interface.h>
+
+#include <filesystem>
+#include <set>
+
+namespace pwmerge {
+namespace fs = std::filesystem;
+namespace {
+
+std::set<std::string> files_below(const std::string& folder) {
+  std::set<std::string> out;
+  for (const auto& entry : fs::recursive_directory_iterator(folder, fs::directory_options::follow_directory_symlink))
+    if (entry.is_regular_file()) out.insert(fs::relative(entry.path(), folder).generic_string());
+  return out;
+}
+
+bool same_file_bytes(const fs::path& a, const fs::path& b) {
+  std::error_code ec;
+  if (!fs::exists(a, ec) || !fs::exists(b, ec)) return false;
+  const auto fa = MappedFile::open(a.string()), fb = MappedFile::open(b.string());
+  const auto ba = fa->bytes(), bb = fb->bytes();
+  return std::equal(ba.begin(), ba.end(), bb.begin(), bb.end());
+}
+
+void check_listed_files(const Json& listed, const std::string& folder, const std::set<std::string>& skip,
+                        const std::string& what, VerifyReport& report) {
+  std::set<std::string> present = files_below(folder);
+  for (const auto& s : skip) present.erase(s);
+  for (const auto& entry : listed) {
+    const std::string path = entry.at("path").get<std::string>();
+    const fs::path full = fs::path(folder) / path;
+    report.files_checked += 1;
+    std::error_code ec;
+    if (!present.erase(path)) {
+      report.problems.push_back(what + " file " + path + " listed in the manifest is missing");
+      continue;
+    }
+    if (fs::file_size(full, ec) != entry.at("bytes").get<std::uint64_t>() || sha256_file(full.string()) != entry.at("sha256").get<std::string>())
+      report.problems.push_back(what + " file " + path + " does not match its sha256 in the manifest");
+  }
+  for (const auto& extra : present) report.problems.push_back(what + " file " + extra + " is not listed in the manifest");
+}
+
+}  // namespace
+
+VerifyReport verify_output(const std::string& base_folder, const std::string& merged_folder) {
+  VerifyReport report;
+  const fs::path manifest_path = fs::path(merged_folder) / kManifestName;
+  std::error_code ec;
+  if (!fs::is_directory(merged_folder, ec)) throw_error(ErrorCategory::kIo, merged_folder, "is not a folder");
+  if (!fs::exists(manifest_path, ec)) {
+    report.problems.push_back("no " + std::string(kManifestName) + " in " + merged_folder + "; it was not written by pwmerge");
+    return report;
+  }
+  const Json manifest = read_json_file(manifest_path.string());
+  try {
+    check_listed_files(manifest.at("outputs"), merged_folder, {std::string(kManifestName)}, "output", report);
+    if (manifest.at("inputs").contains("base"))
+      check_listed_files(manifest.at("inputs").at("base").at("files"), base_folder, {std::string(kManifestName)}, "base", report);
+    else
+      report.problems.push_back("the manifest records no base; this output was merged from adapters alone");
+
+    const Json& interface = manifest.at("interface");
+    if (interface.at("checks").get<std::string>() != "enforced")
+      report.problems.push_back("the merge ran with the interface checks disabled (--allow-interface-changes)");
+    if (!interface.at("verified").get<bool>())
+      report.problems.push_back("the manifest records that the frozen interface was not preserved");
+    const InterfaceProfile profile = interface.at("profile").at("name").get<std::string>() == "none"
+                                         ? InterfaceProfile{}
+                                         : parse_profile(interface.at("profile"), manifest_path.string());
+    if (!profile.empty()) {
+      const Checkpoint base = Checkpoint::open(base_folder);
+      const bool checkpoint_output = manifest.at("format").get<std::string>() == "checkpoint";
+      if (checkpoint_output) {
+        const Checkpoint merged = Checkpoint::open(merged_folder);
+        for (const auto& shard : base.shards())
+          for (const auto& t : shard.tensors()) {
+            if (!profile.is_frozen_tensor(t.name)) continue;
+            report.frozen_tensors_checked += 1;
+            const TensorLocation* o = merged.find(t.name);
+            const auto bb = shard.data(t);
+            if (!o) report.problems.push_back("frozen tensor " + t.name + " is missing from the output");
+            else if (o->tensor->dtype != t.dtype || o->tensor->shape != t.shape ||
+                     !std::equal(bb.begin(), bb.end(), merged.data(*o).begin(), merged.data(*o).end()))
+              report.problems.push_back("frozen tensor " + t.name + " differs from the base");
+          }
+      } else {
+        const PeftAdapter adapter = PeftAdapter::open(merged_folder);
+        for (const auto& m : adapter.modules()) {
+          report.frozen_tensors_checked += 1;
+          if (profile.is_frozen_tensor(m.module + ".weight"))
+            report.problems.push_back("the adapter puts a LoRA on frozen tensor " + m.module + ".weight");
+        }
+      }
+      for (const auto& file : profile.frozen_files) {
+        const fs::path b = fs::path(base_folder) / file, o = fs::path(merged_folder) / file;
+        if (!fs::exists(b, ec)) continue;
+        report.frozen_files_checked += 1;
+        if (!same_file_bytes(b, o)) report.problems.push_back("frozen file " + file + " differs from the base's or is missing");
+      }
+    }
+  } catch (const nlohmann::json::exception& e) {
+    report.problems.push_back(manifest_path.string() + " is malformed: " + e.what());
+  }
+  return report;
+}
+
+}  // namespace pwmerge
