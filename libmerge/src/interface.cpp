@@ -118,10 +118,11 @@ void check_experts(const InterfaceProfile& profile, const std::string* base_fold
         throw_error(ErrorCategory::kInterface, e->folder(),
                     "expert '" + e->name() + "' has no " + file + "; the frozen action interface (" + profile.name +
                         ") requires it to equal the base's");
-      if (!base_folder) continue;
-      const fs::path base_file = fs::path(*base_folder) / file;
+      // Without a base, every expert must carry the first expert's file.
+      const fs::path base_file = base_folder ? fs::path(*base_folder) / file : fs::path(experts.front()->folder()) / file;
       if (!fs::exists(base_file, ec))
-        throw_error(ErrorCategory::kInterface, *base_folder, "base has no " + file + ", which the interface profile " + profile.name + " freezes");
+        throw_error(ErrorCategory::kInterface, base_file.parent_path().string(),
+                    "has no " + file + ", which the interface profile " + profile.name + " freezes");
       const std::string a = read_small_file(base_file.string(), limits::kMaxJsonFileBytes);
       const std::string b = read_small_file(expert_file.string(), limits::kMaxJsonFileBytes);
       if (a == b) continue;
@@ -133,7 +134,7 @@ void check_experts(const InterfaceProfile& profile, const std::string* base_fold
         where = where.empty() ? " (same values, different bytes)" : " at statistic " + where;
       }
       throw_error(ErrorCategory::kInterface, expert_file.string(),
-                  "expert '" + e->name() + "' differs from the base's " + file + where +
+                  "expert '" + e->name() + "' differs from " + (base_folder ? "the base's " : "the first expert's ") + file + where +
                       "; merged experts must share the base's normalization");
     }
   }

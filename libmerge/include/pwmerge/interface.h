@@ -15,7 +15,7 @@
 //    is a profile file path (kConfig errors name the file and the field).
 //  * check_experts() throws kInterface naming the expert and the tensor or statistic when an
 //    expert puts a LoRA on a frozen tensor, saves a replacement of one (modules_to_save), or
-//    carries a frozen file that differs from the base's (or lacks it).
+//    carries a frozen file that differs from the base's (without a base: the first expert's) or lacks it.
 //  * frozen_tensor_digests() hashes every frozen tensor of a checkpoint (dtype, shape, bytes):
 //    the proof recorded in manifests and re-checked by verify.
 #pragma once

@@ -1,0 +1,40 @@
+// Builders for small, hand-checkable banks: a base checkpoint and PEFT expert folders on disk.
+#pragma once
+
+#include "util/test_util.h"
+
+#include <pwmerge/formats/json.h>
+
+#include <Eigen/Dense>
+
+#include <map>
+#include <string>
+#include <vector>
+
+namespace pwmerge::test {
+
+struct ExpertSpec {
+  std::string name;
+  Json config;  // adapter_config.json
+  // module -> (lora_A [r, in], lora_B [out, r]) as stored in the file
+  std::map<std::string, std::pair<Eigen::MatrixXd, Eigen::MatrixXd>> factors;
+  std::string metadata;  // experiment_cfg/metadata.json; empty = none
+};
+
+Json lora_config(std::uint64_t r, double alpha, const std::vector<std::string>& targets);
+
+// Writes DIR/<name>/ as a PEFT folder.
+std::string write_expert(const std::string& dir, const ExpertSpec& spec);
+
+// A base checkpoint folder with the given 2-D tensors (F32 unless told) in one or two shards.
+struct BaseSpec {
+  std::map<std::string, Eigen::MatrixXd> weights;  // name -> matrix
+  Dtype dtype = Dtype::kF32;
+  bool sharded = true;  // two shards + index; the second holds the tensors with "frozen" in the name
+  std::string metadata;
+};
+std::string write_base(const std::string& folder, const BaseSpec& spec);
+
+std::string tiny_metadata(double q99 = 1.0);
+
+}  // namespace pwmerge::test
