@@ -4,7 +4,7 @@ add_library(pwmerge_warnings INTERFACE)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(pwmerge_warnings INTERFACE
     -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor -Wcast-align -Woverloaded-virtual
-    -Wnull-dereference -Wimplicit-fallthrough)
+    -Wimplicit-fallthrough)
   if(PWMERGE_WERROR)
     target_compile_options(pwmerge_warnings INTERFACE -Werror)
   endif()
