@@ -185,10 +185,11 @@ AdapterConfig parse_adapter_config_fields(const Json& config, const std::string&
     if (it->is_string()) {
       // PEFT treats an empty string like no pattern (the default layer regex).
       if (!it->get_ref<const std::string&>().empty()) c.layers_pattern.push_back(it->get<std::string>());
-    }
-    else if (it->is_array())
+    } else if (it->is_array()) {
       for (const auto& v : *it) c.layers_pattern.push_back(json_string(v, source, "layers_pattern[]"));
-    else config_error(source, "layers_pattern", "must be a string or a list of strings, got " + it->dump());
+    } else {
+      config_error(source, "layers_pattern", "must be a string or a list of strings, got " + it->dump());
+    }
   }
   if (auto it = config.find("rank_pattern"); it != config.end() && !it->is_null()) {
     if (!it->is_object()) config_error(source, "rank_pattern", "must be an object of pattern -> rank");

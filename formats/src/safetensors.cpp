@@ -147,10 +147,16 @@ SafetensorsFile::SafetensorsFile(std::string path, std::shared_ptr<const void> o
   for (std::size_t i = 0; i < header_.tensors.size(); ++i) index_.emplace(header_.tensors[i].name, i);
 }
 
-SafetensorsFile SafetensorsFile::open(const std::string& path) {
-  auto mapped = MappedFile::open(path);
-  const auto bytes = mapped->bytes();
-  return SafetensorsFile(path, std::move(mapped), bytes);
+SafetensorsFile::SafetensorsFile(std::string path, std::shared_ptr<const MappedFile> mapping)
+    : SafetensorsFile(std::move(path), mapping, mapping->bytes()) {
+  mapping_ = std::move(mapping);
+}
+
+SafetensorsFile SafetensorsFile::open(const std::string& path) { return SafetensorsFile(path, MappedFile::open(path)); }
+
+void SafetensorsFile::release(const TensorInfo& tensor) const {
+  if (mapping_)
+    mapping_->release(static_cast<std::size_t>(header_.data_start + tensor.begin), static_cast<std::size_t>(tensor.byte_size()));
 }
 
 SafetensorsFile SafetensorsFile::from_bytes(std::span<const std::byte> bytes, const std::string& source) {

@@ -1,7 +1,12 @@
 #include <pwmerge/formats/sha256.h>
 
 #include <pwmerge/error.h>
-#include <pwmerge/formats/mapped_file.h>
+
+#include <cerrno>
+#include <cstring>
+#include <vector>
+#include <fcntl.h>
+#include <unistd.h>
 
 #include <openssl/evp.h>
 
@@ -45,9 +50,26 @@ std::string sha256_hex(std::span<const std::byte> bytes) {
 }
 
 std::string sha256_file(const std::string& path) {
-  const auto file = MappedFile::open(path);
-  file->advise_sequential(0, file->size());
-  return sha256_hex(file->bytes());
+  // Plain reads through one buffer rather than a mapping: hashing a multi-GB checkpoint must
+  // not grow the resident set.
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw_error(ErrorCategory::kIo, path, std::string("cannot open for reading: ") + std::strerror(errno));
+  ::posix_fadvise(fd, 0, 0, POSIX_FADV_SEQUENTIAL);
+  std::vector<std::byte> buffer(4 << 20);
+  Sha256 h;
+  for (;;) {
+    const ssize_t n = ::read(fd, buffer.data(), buffer.size());
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) {
+      const std::string text = std::strerror(errno);
+      ::close(fd);
+      throw_error(ErrorCategory::kIo, path, "read failed: " + text);
+    }
+    if (n == 0) break;
+    h.update(std::span<const std::byte>(buffer.data(), static_cast<std::size_t>(n)));
+  }
+  ::close(fd);
+  return h.hex_digest();
 }
 
 }  // namespace pwmerge

@@ -20,6 +20,7 @@ Eigen::MatrixXd read_factor(const SafetensorsFile& file, const TensorInfo& t) {
     if (!std::isfinite(values[i]))
       throw Error(ErrorCategory::kNumeric, file.path(), t.name, Error::kNoOffset,
                   "element " + std::to_string(i) + " is " + std::to_string(values[i]) + "; LoRA factors must be finite");
+  file.release(t);
   return Eigen::Map<const RowMajor>(values.data(), static_cast<Eigen::Index>(t.shape[0]), static_cast<Eigen::Index>(t.shape[1]));
 }
 

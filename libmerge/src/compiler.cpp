@@ -67,6 +67,7 @@ std::vector<std::byte> fold_module(const Checkpoint& base, const BankModule& mod
   PWM_ASSERT(update.b.rows() == m && update.a.cols() == n);
   std::vector<float> w(static_cast<std::size_t>(t.numel()));
   decode_to_float(t.dtype, base.data(where), w);
+  base.release(where);
   Eigen::Map<RowMajorF> weights(w.data(), m, n);
   const Eigen::MatrixXf b = update.b.cast<float>();
   const RowMajorF a = update.a.cast<float>();
@@ -197,6 +198,7 @@ class Compilation {
           tick();
         } else {
           writer.write_tensor(t.name, shard.data(t));
+          shard.release(t);
           report_.copied_tensors += 1;
         }
       }
@@ -349,6 +351,8 @@ class Compilation {
           if (!o || o->tensor->dtype != b.tensor->dtype || o->tensor->shape != b.tensor->shape ||
               !std::equal(bb.begin(), bb.end(), out.data(*o).begin(), out.data(*o).end()))
             problems.push_back("frozen tensor " + d.name + " differs from the base");
+          request_.base->release(b);
+          if (o) out.release(*o);
         }
       }
       for (const auto& d : frozen_file_digests(profile, request_.base->folder())) {

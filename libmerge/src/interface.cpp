@@ -150,6 +150,7 @@ std::vector<FrozenDigest> frozen_tensor_digests(const InterfaceProfile& profile,
       Sha256 h;
       h.update(std::string(dtype_name(t.dtype)) + "|" + shape_to_string(t.shape) + "|");
       h.update(shard.data(t));
+      shard.release(t);
       out.push_back({t.name, h.hex_digest()});
     }
   std::sort(out.begin(), out.end(), [](const FrozenDigest& a, const FrozenDigest& b) { return a.name < b.name; });

@@ -91,6 +91,8 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
             else if (o->tensor->dtype != t.dtype || o->tensor->shape != t.shape ||
                      !std::equal(bb.begin(), bb.end(), merged.data(*o).begin(), merged.data(*o).end()))
               report.problems.push_back("frozen tensor " + t.name + " differs from the base");
+            shard.release(t);
+            if (o) merged.release(*o);
           }
       } else {
         const PeftAdapter adapter = PeftAdapter::open(merged_folder);

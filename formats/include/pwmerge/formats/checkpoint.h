@@ -54,6 +54,7 @@ class Checkpoint {
   std::span<const std::byte> data(const TensorLocation& where) const {
     return shards_[where.shard].data(*where.tensor);
   }
+  void release(const TensorLocation& where) const { shards_[where.shard].release(*where.tensor); }
   std::uint64_t tensor_count() const { return locations_.size(); }
 
  private:

@@ -28,6 +28,10 @@ class MappedFile {
 
   // Hint the kernel that [offset, offset+length) will be read soon, sequentially.
   void advise_sequential(std::size_t offset, std::size_t length) const;
+  // Drops the pages wholly inside [offset, offset+length) from this process (they stay in the
+  // page cache), so streaming through a large file does not grow the resident set. Views of
+  // the range stay valid: a later read simply faults the pages back in.
+  void release(std::size_t offset, std::size_t length) const;
 
  private:
   MappedFile(std::string path, const std::byte* data, std::size_t size);

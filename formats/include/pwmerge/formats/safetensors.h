@@ -36,6 +36,7 @@
 
 namespace pwmerge {
 
+class MappedFile;
 using Shape = std::vector<std::uint64_t>;
 
 // Product of the dimensions; 1 for a scalar. Throws kFormat naming `what` on overflow.
@@ -83,11 +84,15 @@ class SafetensorsFile {
   const TensorInfo& at(std::string_view name) const;
   // The tensor's bytes; valid while this object (or a copy of it) lives.
   std::span<const std::byte> data(const TensorInfo& tensor) const;
+  // Done with this tensor for now: let its mapped pages go (see MappedFile::release).
+  void release(const TensorInfo& tensor) const;
 
  private:
   SafetensorsFile(std::string path, std::shared_ptr<const void> owner, std::span<const std::byte> bytes);
+  SafetensorsFile(std::string path, std::shared_ptr<const MappedFile> mapping);
   std::string path_;
   std::shared_ptr<const void> owner_;
+  std::shared_ptr<const MappedFile> mapping_;  // null for in-memory images
   std::span<const std::byte> bytes_;
   SafetensorsHeader header_;
   std::unordered_map<std::string, std::size_t> index_;

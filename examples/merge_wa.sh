@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Walk-through on a bank pwmerge synthesises itself: a GR00T-N1.5-shaped base (tiny widths)
+# and four LoRA experts, merged by weighted averaging into one checkpoint, then verified.
+# Usage: examples/merge_wa.sh [OUT_DIR]   (needs a built tree: scripts/build.sh)
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+pwmerge="$root/build/cli/pwmerge"
+out=${1:-"$root/example-out"}
+rm -rf "$out"
+mkdir -p "$out"
+
+echo "== 1. synthesise a base checkpoint and 4 experts (gr00t-n1.5-tiny, all-linear, rank 8)"
+"$pwmerge" synth --profile gr00t-n1.5-tiny --experts 4 --out "$out/bank"
+
+echo "== 2. what an expert holds"
+"$pwmerge" inspect "$out/bank/experts/expert-00"
+
+echo "== 3. merge them with WA into a checkpoint (the action interface stays frozen)"
+"$pwmerge" static --method wa --base "$out/bank/base" --experts-dir "$out/bank/experts" --out "$out/merged-wa"
+
+echo "== 4. verify: manifest hashes and the frozen interface against the base"
+"$pwmerge" verify --base "$out/bank/base" "$out/merged-wa"
+
+echo "== 5. the same merge as one PEFT adapter (no base needed)"
+"$pwmerge" static --method wa --experts-dir "$out/bank/experts" --format adapter --out "$out/merged-wa-adapter"
+"$pwmerge" inspect "$out/merged-wa-adapter"
+echo "done: merged checkpoint in $out/merged-wa"
