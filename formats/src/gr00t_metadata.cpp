@@ -63,7 +63,7 @@ std::string first_metadata_difference(const Json& a, const Json& b) {
       const auto it = b.find(k);
       if (it == b.end()) return k + " (missing on one side)";
       const std::string sub = first_metadata_difference(v, *it);
-      if (!sub.empty()) return sub == "(type)" || sub == "(value)" ? k + " " + sub : k + "." + sub;
+      if (!sub.empty()) return sub.front() == '(' ? k + " " + sub : sub.front() == '[' ? k + sub : k + "." + sub;
     }
     for (const auto& [k, v] : b.items())
       if (!a.contains(k)) return k + " (missing on one side)";

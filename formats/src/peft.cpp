@@ -260,7 +260,6 @@ PeftAdapter PeftAdapter::open(const std::string& folder) {
   };
   if (cfg.use_dora) problem("", "use_dora is true: DoRA rescales whole rows and is not a low-rank update");
   if (cfg.lora_bias) problem("", "lora_bias is true: lora_B carries a bias, which pwmerge cannot merge yet");
-  if (cfg.bias != LoraBias::kNone) problem("", "bias is not \"none\": trained base biases are full tensors, which pwmerge cannot merge yet");
   for (const char* init : {"pissa", "olora", "corda", "loftq"})
     if (cfg.init_lora_weights.rfind(init, 0) == 0)
       problem("", "init_lora_weights is \"" + cfg.init_lora_weights + "\": that initialisation changes the base weights, so B@A alone is not the update");
@@ -357,10 +356,15 @@ PeftAdapter PeftAdapter::open(const std::string& folder) {
       problem(m.a->name, "module " + name + " carries LoRA factors but target_modules / exclude_modules / layers_to_transform do not select it");
     adapter.modules_.push_back(m);
   }
-  for (const auto& s : adapter.saved_)
-    problem(s.tensor->name, cfg.saves_module_of(s.name)
-                                ? "modules_to_save replaces the full tensor " + s.name + "; merging full replacements is not supported yet"
-                                : "full tensor " + s.name + " saved beside the LoRA factors; merging it is not supported yet");
+  // bias = "all" / "lora_only" matters only through the bias tensors it saved: a file without
+  // them holds a plain LoRA (the trained biases were not kept).
+  for (const auto& s : adapter.saved_) {
+    const bool trained_bias = cfg.bias != LoraBias::kNone && s.name.size() > 5 && s.name.compare(s.name.size() - 5, 5, ".bias") == 0;
+    problem(s.tensor->name,
+            cfg.saves_module_of(s.name) ? "modules_to_save replaces the full tensor " + s.name + "; merging full replacements is not supported yet"
+            : trained_bias              ? "trained bias " + s.name + " (bias is not \"none\") is a full tensor; merging it is not supported yet"
+                                        : "full tensor " + s.name + " saved beside the LoRA factors; merging it is not supported yet");
+  }
   return adapter;
 }
 

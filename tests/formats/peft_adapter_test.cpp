@@ -433,9 +433,15 @@ TEST(PeftAdapter, BiasAllOrLoraOnly) {
   for (const char* bias : {"all", "lora_only"}) {
     SCOPED_TRACE(bias);
     const std::string config = std::string(R"({"r": 2, "target_modules": ["q_proj"], "bias": ")") + bias + "\"}";
-    const PeftAdapter a = PeftAdapter::open(make_adapter(dir, bias, config, t));
-    EXPECT_TRUE(has_problem_for(a, "", "bias")) << describe(a);
-    expect_refused(a, "", "bias");
+    // No bias tensor saved: the file is a plain LoRA and merges.
+    const PeftAdapter plain = PeftAdapter::open(make_adapter(dir, std::string(bias) + "-plain", config, t));
+    EXPECT_TRUE(plain.unsupported().empty()) << describe(plain);
+    // The trained bias saved beside the factors is a full tensor: refused, naming it.
+    std::vector<NamedTensor> with_bias = t;
+    with_bias.push_back(factor("base_model.model.m.q_proj.bias", {6}));
+    const PeftAdapter a = PeftAdapter::open(make_adapter(dir, bias, config, with_bias));
+    EXPECT_TRUE(has_problem_for(a, "base_model.model.m.q_proj.bias", "trained bias")) << describe(a);
+    expect_refused(a, "base_model.model.m.q_proj.bias", "bias");
   }
 }
 

@@ -102,9 +102,9 @@ const std::vector<Expected>& table() {
       {"shahid-mo-distilgpt2-sft", 24, 12, 16, 32, 2.0, Dtype::kF32, {"attn.c_attn", "attn.c_proj"}, true,
        {{"attn.c_attn", 768, 2304}, {"attn.c_proj", 768, 768}}, {}, {}},
       // tiny-gpt2: hidden 2, MLP 8; c_proj matches attn.c_proj and mlp.c_proj. Config bias is
-      // "lora_only" (no bias tensors saved): reported at config level.
+      // "lora_only" but no bias tensor was saved, so the file is a plain, mergeable LoRA.
       {"ironhack-pr127-tiny-gpt2", 12, 6, 4, 1, 0.25, Dtype::kF32, {"c_attn", "c_proj"}, true,
-       {{"attn.c_attn", 2, 6}, {"attn.c_proj", 2, 2}, {"mlp.c_proj", 8, 2}}, {}, {""}},
+       {{"attn.c_attn", 2, 6}, {"attn.c_proj", 2, 2}, {"mlp.c_proj", 8, 2}}, {}, {}},
       {"guilhermmeabreu-opt-125m-bf16", 48, 24, 16, 32, 2.0, Dtype::kBF16, {"q_proj", "v_proj"}, false,
        {{"q_proj", 768, 768}, {"v_proj", 768, 768}}, {}, {}},
       {"bk7195-open-calm-1b-fp16", 48, 24, 1, 32, 32.0, Dtype::kF16, {"query_key_value"}, false, {{"query_key_value", 2048, 6144}}, {}, {}},
