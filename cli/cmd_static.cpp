@@ -81,7 +81,10 @@ int run_static(const StaticArgs& args) {
   CompileReport report;
   {
     ProgressBar bar("modules");
-    report = compile(request, compile_options, [&bar](std::size_t done, std::size_t total) { bar.update(done, total); });
+    report = compile(request, compile_options, [&bar](std::size_t done, std::size_t total) {
+      throw_if_interrupted();
+      bar.update(done, total);
+    });
   }
   const ResourceUse use = clock.use();
   if (args.json) {

@@ -2,7 +2,11 @@
 
 #include <pwmerge/bank.h>
 
+#include <pwmerge/error.h>
+
+#include <atomic>
 #include <cmath>
+#include <csignal>
 #include <cstdio>
 #include <ctime>
 #include <sys/resource.h>
@@ -71,5 +75,19 @@ void ProgressBar::update(std::size_t done, std::size_t total) {
 }
 
 void log_line(const std::string& text) { std::fprintf(stderr, "pwmerge: %s\n", text.c_str()); }
+
+namespace {
+volatile std::sig_atomic_t g_interrupted = 0;
+extern "C" void on_interrupt(int) { g_interrupted = 1; }
+}  // namespace
+
+void install_interrupt_handlers() {
+  std::signal(SIGINT, on_interrupt);
+  std::signal(SIGTERM, on_interrupt);
+}
+
+void throw_if_interrupted() {
+  if (g_interrupted) throw Error(ErrorCategory::kIo, "", "", Error::kNoOffset, "interrupted; nothing was written");
+}
 
 }  // namespace pwmerge::cli

@@ -58,6 +58,11 @@ class ProgressBar {
 
 void log_line(const std::string& text);  // stderr, prefixed "pwmerge: "
 
+// SIGINT / SIGTERM only set a flag; long-running commands poll it between modules and throw,
+// so staged outputs are removed by their destructors and the destination stays untouched.
+void install_interrupt_handlers();
+void throw_if_interrupted();
+
 // Subcommands: each registers its options and returns the function to run after parsing.
 struct Command {
   CLI::App* app;

@@ -18,6 +18,7 @@ int main(int argc, char** argv) {
     const int code = app.exit(e);
     return code == 0 ? kExitOk : kExitUsage;
   }
+  install_interrupt_handlers();
   try {
     for (const auto& command : commands)
       if (command.app->parsed()) return command.run();
