@@ -5,6 +5,7 @@ add_library(pwmerge_merge
   src/bank.cpp
   src/core_space.cpp
   src/operators.cpp
+  src/nonlinear_operators.cpp
   src/static_merge.cpp
   src/interface.cpp
   src/compiler.cpp

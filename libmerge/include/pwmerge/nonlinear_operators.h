@@ -1,0 +1,75 @@
+// pwmerge/nonlinear_operators.h — TIES, ISO-C, ISO-CTS and TSV on a list of matrices.
+//
+// Each operator takes the K matrices of one module — the Core Space cores M_t (the default)
+// or the dense updates dW_t (--space weight) — and returns the merged matrix before lambda;
+// the caller reconstructs dW and applies lambda. Definitions (reference/algorithms.md):
+//
+//  TIES   per matrix keep exactly floor(density * numel) entries of largest magnitude, ties
+//         broken by the lower row-major flat index; elect a sign per entry from the sum of the
+//         kept values (mass) or of their signs (count), a zero sum electing +1; the merged
+//         entry is the mean of the kept values that carry the elected sign (zeros never count).
+//  ISO-C  SVD of sum_t M_t; every singular value replaced by the mean of all min(m, n) of
+//         them, zeros included.
+//  ISO-CTS q = min(m, n); k0 = floor(f q); S = round_half_even((q - k0) / K) * K; the common
+//         subspace is the top q - S singular triplets of sum_t M_t; each matrix contributes the
+//         top S/K triplets of its residual (I - U_c U_c^T) M_t; the concatenated U and V are
+//         replaced by their polar factors and every singular value by the mean of the q
+//         concatenated ones.
+//  TSV    each matrix contributes its top floor(q / K) singular triplets, concatenated (zero
+//         padding when K floor(q/K) < q); U and V replaced by their polar factors; the
+//         concatenated singular values kept.
+//
+// Contract: deterministic (fixed tie-breaking, single-threaded SVDs, largest-entry-positive
+// sign convention on singular vectors); inputs all the same shape (asserted); diagnostics are
+// filled when a pointer is given.
+#pragma once
+
+#include <pwmerge/formats/json.h>
+
+#include <Eigen/Dense>
+
+#include <vector>
+
+namespace pwmerge {
+
+enum class SignMethod { kMass, kCount };
+
+struct TiesStats {
+  double kept_fraction_per_expert = 0;  // floor(density numel) / numel
+  double sign_conflict_fraction = 0;    // entries with kept values of both signs / entries with any kept value
+  double output_nonzero_fraction = 0;   // nonzero merged entries / numel
+  Json to_json() const;
+};
+
+struct SpectrumStats {
+  // ISO-C: the spectrum of sum_t M_t; ISO-CTS: the q concatenated values; TSV: the kept
+  // values. Descending.
+  std::vector<double> singular_values;
+  double isotropic_value = 0;  // ISO: the value every singular value is replaced by
+  // TSV: share of each expert's energy (sum sigma^2) in its kept triplets; ISO-CTS: share in
+  // its task-specific triplets. Empty for ISO-C.
+  std::vector<double> energy_fraction_per_expert;
+  long long common_dims = 0;  // ISO-CTS
+  Json to_json() const;
+};
+
+Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats);
+Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
+Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats);
+Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
+
+// Python's round(): nearest integer, halves to the even neighbour (ISO-CTS subspace sizes).
+long long round_half_even(double value);
+// Polar factor P Q^T of X = P S Q^T (thin SVD).
+Eigen::MatrixXd polar_factor(const Eigen::MatrixXd& x);
+
+struct ThinSvd {
+  Eigen::MatrixXd u;  // m x q
+  Eigen::VectorXd s;  // q, descending
+  Eigen::MatrixXd v;  // n x q
+};
+// Deterministic thin SVD in double: Jacobi for small matrices, divide and conquer for large;
+// each left singular vector's largest-magnitude entry made positive (v flipped with it).
+ThinSvd thin_svd(const Eigen::MatrixXd& x);
+
+}  // namespace pwmerge

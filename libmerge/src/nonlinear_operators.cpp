@@ -1,0 +1,225 @@
+#include <pwmerge/nonlinear_operators.h>
+
+#include <pwmerge/error.h>
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+namespace pwmerge {
+namespace {
+
+void check_same_shape(const std::vector<Eigen::MatrixXd>& tensors) {
+  PWM_ASSERT(!tensors.empty());
+  for (const auto& t : tensors) PWM_ASSERT(t.rows() == tensors.front().rows() && t.cols() == tensors.front().cols());
+}
+
+Eigen::MatrixXd sum_of(const std::vector<Eigen::MatrixXd>& tensors) {
+  Eigen::MatrixXd sum = Eigen::MatrixXd::Zero(tensors.front().rows(), tensors.front().cols());
+  for (const auto& t : tensors) sum += t;
+  return sum;
+}
+
+// Value at row-major flat index `i` of a column-major Eigen matrix.
+double at_flat(const Eigen::MatrixXd& m, Eigen::Index i) { return m(i / m.cols(), i % m.cols()); }
+
+double energy(const Eigen::VectorXd& s, Eigen::Index count) { return s.head(count).squaredNorm(); }
+
+}  // namespace
+
+long long round_half_even(double value) {
+  const double floor_v = std::floor(value);
+  const double diff = value - floor_v;
+  auto f = static_cast<long long>(floor_v);
+  if (diff > 0.5) return f + 1;
+  if (diff < 0.5) return f;
+  return f % 2 == 0 ? f : f + 1;
+}
+
+ThinSvd thin_svd(const Eigen::MatrixXd& x) {
+  ThinSvd out;
+  constexpr Eigen::Index kJacobiLimit = 256;
+  if (std::min(x.rows(), x.cols()) <= kJacobiLimit) {
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(x, Eigen::ComputeThinU | Eigen::ComputeThinV);
+    out = {svd.matrixU(), svd.singularValues(), svd.matrixV()};
+  } else {
+    Eigen::BDCSVD<Eigen::MatrixXd> svd(x, Eigen::ComputeThinU | Eigen::ComputeThinV);
+    out = {svd.matrixU(), svd.singularValues(), svd.matrixV()};
+  }
+  for (Eigen::Index j = 0; j < out.u.cols(); ++j) {
+    Eigen::Index best = 0;
+    for (Eigen::Index i = 1; i < out.u.rows(); ++i)
+      if (std::abs(out.u(i, j)) > std::abs(out.u(best, j))) best = i;
+    if (out.u(best, j) < 0) {
+      out.u.col(j) = -out.u.col(j);
+      out.v.col(j) = -out.v.col(j);
+    }
+  }
+  return out;
+}
+
+Eigen::MatrixXd polar_factor(const Eigen::MatrixXd& x) {
+  const ThinSvd svd = thin_svd(x);
+  return svd.u * svd.v.transpose();
+}
+
+Json TiesStats::to_json() const {
+  return {{"kept_fraction_per_expert", kept_fraction_per_expert}, {"sign_conflict_fraction", sign_conflict_fraction},
+          {"output_nonzero_fraction", output_nonzero_fraction}};
+}
+
+Json SpectrumStats::to_json() const {
+  Json j = {{"singular_values", singular_values}};
+  if (isotropic_value != 0) j["isotropic_value"] = isotropic_value;
+  if (!energy_fraction_per_expert.empty()) j["energy_fraction_per_expert"] = energy_fraction_per_expert;
+  if (common_dims) j["common_dims"] = common_dims;
+  return j;
+}
+
+namespace {
+std::vector<double> descending(const Eigen::VectorXd& s) {
+  std::vector<double> out(s.data(), s.data() + s.size());
+  std::sort(out.begin(), out.end(), std::greater<>());
+  return out;
+}
+}  // namespace
+
+Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats) {
+  check_same_shape(tensors);
+  PWM_ASSERT(density > 0 && density <= 1);
+  const Eigen::Index rows = tensors.front().rows(), cols = tensors.front().cols(), numel = rows * cols;
+  const auto keep = static_cast<Eigen::Index>(std::floor(density * static_cast<double>(numel)));
+  // Trim: a strict total order (magnitude descending, then flat index ascending) makes the
+  // selection unique, so nth_element picks exactly the same entries everywhere.
+  std::vector<Eigen::MatrixXd> trimmed;
+  std::vector<Eigen::Index> order(static_cast<std::size_t>(numel));
+  for (const auto& t : tensors) {
+    std::iota(order.begin(), order.end(), Eigen::Index{0});
+    auto before = [&t](Eigen::Index a, Eigen::Index b) {
+      const double ma = std::abs(at_flat(t, a)), mb = std::abs(at_flat(t, b));
+      return ma != mb ? ma > mb : a < b;
+    };
+    if (keep < numel) std::nth_element(order.begin(), order.begin() + keep, order.end(), before);
+    Eigen::MatrixXd kept = Eigen::MatrixXd::Zero(rows, cols);
+    for (Eigen::Index k = 0; k < keep; ++k) {
+      const Eigen::Index i = order[static_cast<std::size_t>(k)];
+      kept(i / cols, i % cols) = at_flat(t, i);
+    }
+    trimmed.push_back(std::move(kept));
+  }
+  Eigen::MatrixXd merged = Eigen::MatrixXd::Zero(rows, cols);
+  Eigen::Index conflicts = 0, touched = 0, nonzero = 0;
+  for (Eigen::Index j = 0; j < cols; ++j)
+    for (Eigen::Index i = 0; i < rows; ++i) {
+      double mass = 0;
+      int votes = 0;
+      bool positive = false, negative = false;
+      for (const auto& t : trimmed) {
+        const double v = t(i, j);
+        mass += v;
+        votes += (v > 0) - (v < 0);
+        positive = positive || v > 0;
+        negative = negative || v < 0;
+      }
+      if (!positive && !negative) continue;
+      ++touched;
+      conflicts += positive && negative;
+      const double elected = (sign == SignMethod::kMass ? mass : static_cast<double>(votes)) >= 0 ? 1.0 : -1.0;
+      double sum = 0;
+      int agree = 0;
+      for (const auto& t : trimmed) {
+        const double v = t(i, j);
+        if (v != 0 && (v > 0) == (elected > 0)) {
+          sum += v;
+          ++agree;
+        }
+      }
+      if (agree > 0) {
+        merged(i, j) = sum / agree;
+        ++nonzero;
+      }
+    }
+  if (stats) {
+    stats->kept_fraction_per_expert = static_cast<double>(keep) / static_cast<double>(numel);
+    stats->sign_conflict_fraction = touched ? static_cast<double>(conflicts) / static_cast<double>(touched) : 0.0;
+    stats->output_nonzero_fraction = static_cast<double>(nonzero) / static_cast<double>(numel);
+  }
+  return merged;
+}
+
+Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats) {
+  check_same_shape(tensors);
+  const ThinSvd svd = thin_svd(sum_of(tensors));
+  const double mean = svd.s.size() ? svd.s.mean() : 0.0;
+  if (stats) {
+    stats->singular_values = descending(svd.s);
+    stats->isotropic_value = mean;
+  }
+  return mean * svd.u * svd.v.transpose();
+}
+
+Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats) {
+  check_same_shape(tensors);
+  PWM_ASSERT(common_fraction > 0 && common_fraction <= 1);
+  const auto k_experts = static_cast<Eigen::Index>(tensors.size());
+  const Eigen::Index m = tensors.front().rows(), n = tensors.front().cols(), q = std::min(m, n);
+  const auto k0 = static_cast<Eigen::Index>(std::floor(common_fraction * static_cast<double>(q)));
+  const Eigen::Index specific_total =
+      static_cast<Eigen::Index>(round_half_even(static_cast<double>(q - k0) / static_cast<double>(k_experts))) * k_experts;
+  const Eigen::Index common = q - specific_total, per_expert = specific_total / k_experts;
+  const ThinSvd sum = thin_svd(sum_of(tensors));
+  Eigen::MatrixXd u_all(m, q), v_all(n, q);
+  Eigen::VectorXd s_all(q);
+  if (stats) stats->energy_fraction_per_expert.clear();
+  Eigen::Index at = 0;
+  if (per_expert > 0) {
+    const Eigen::MatrixXd u_c = sum.u.leftCols(common);
+    for (const auto& t : tensors) {
+      const ThinSvd residual = thin_svd(t - u_c * (u_c.transpose() * t));
+      u_all.middleCols(at, per_expert) = residual.u.leftCols(per_expert);
+      v_all.middleCols(at, per_expert) = residual.v.leftCols(per_expert);
+      s_all.segment(at, per_expert) = residual.s.head(per_expert);
+      if (stats) {
+        const double norm2 = t.squaredNorm();
+        stats->energy_fraction_per_expert.push_back(norm2 > 0 ? energy(residual.s, per_expert) / norm2 : 0.0);
+      }
+      at += per_expert;
+    }
+  }
+  u_all.middleCols(at, common) = sum.u.leftCols(common);
+  v_all.middleCols(at, common) = sum.v.leftCols(common);
+  s_all.segment(at, common) = sum.s.head(common);
+  const double mean = s_all.mean();
+  if (stats) {
+    stats->singular_values = descending(s_all);
+    stats->isotropic_value = mean;
+    stats->common_dims = common;
+  }
+  // No task-specific directions: exactly ISO-C (the polar factor of an orthonormal basis is itself).
+  if (per_expert == 0) return mean * sum.u * sum.v.transpose();
+  return mean * polar_factor(u_all) * polar_factor(v_all).transpose();
+}
+
+Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats) {
+  check_same_shape(tensors);
+  const auto k_experts = static_cast<Eigen::Index>(tensors.size());
+  const Eigen::Index m = tensors.front().rows(), n = tensors.front().cols(), q = std::min(m, n);
+  const Eigen::Index per_expert = q / k_experts;
+  Eigen::MatrixXd u_cat = Eigen::MatrixXd::Zero(m, q), v_cat = Eigen::MatrixXd::Zero(n, q);
+  Eigen::VectorXd s_cat = Eigen::VectorXd::Zero(q);
+  if (stats) stats->energy_fraction_per_expert.clear();
+  for (Eigen::Index t = 0; t < k_experts; ++t) {
+    const ThinSvd svd = thin_svd(tensors[static_cast<std::size_t>(t)]);
+    u_cat.middleCols(t * per_expert, per_expert) = svd.u.leftCols(per_expert);
+    v_cat.middleCols(t * per_expert, per_expert) = svd.v.leftCols(per_expert);
+    s_cat.segment(t * per_expert, per_expert) = svd.s.head(per_expert);
+    if (stats) {
+      const double total = svd.s.squaredNorm();
+      stats->energy_fraction_per_expert.push_back(total > 0 ? energy(svd.s, per_expert) / total : 0.0);
+    }
+  }
+  if (stats) stats->singular_values = descending(s_cat);
+  return polar_factor(u_cat) * s_cat.asDiagonal() * polar_factor(v_cat).transpose();
+}
+
+}  // namespace pwmerge
