@@ -19,6 +19,10 @@ struct StaticArgs {
   std::string out;
   std::string format = "checkpoint";
   std::string lambda = "1.0";
+  std::string space = "core";
+  double density = 0.2;
+  std::string sign_method = "mass";
+  double common_fraction = 0.8;
   std::string weights;
   std::string dtype = "base";
   std::string interface = "auto";
@@ -33,7 +37,11 @@ int run_static(const StaticArgs& args) {
   Stopwatch clock;
   MergeOptions merge;
   merge.method = *parse_method(args.method);
-  merge.lambda = parse_number(args.lambda, "--lambda");
+  merge.space = args.space == "weight" ? MergeSpace::kWeight : MergeSpace::kCore;
+  merge.lambdas = parse_lambda_list(args.lambda, "--lambda");
+  merge.density = args.density;
+  merge.sign_method = args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;
+  merge.common_fraction = args.common_fraction;
   if (!args.weights.empty()) merge.weights = parse_number_list(args.weights, "--weights");
 
   CompileOptions compile_options;
@@ -74,7 +82,8 @@ int run_static(const StaticArgs& args) {
   const double load_s = clock.seconds();
   request.bank = &bank;
   request.base = base ? &*base : nullptr;
-  request.update = core_space_update(bank, merge);
+  request.update = static_merge_update(bank, merge);
+  request.lambdas = merge.lambdas;
   request.merge_record = static_merge_record(bank, merge);
   log_line("merging " + std::to_string(bank.modules().size()) + " modules of " + std::to_string(bank.size()) + " experts with " +
            args.method + " into " + args.out);
@@ -100,7 +109,8 @@ int run_static(const StaticArgs& args) {
                 {"peak_rss_bytes", use.peak_rss_bytes}};
     std::printf("%s\n", out.dump(2).c_str());
   } else {
-    std::printf("wrote %s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.out.c_str(),
+    std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.out.c_str(),
+                report.outputs.size() > 1 ? (" (" + std::to_string(report.outputs.size()) + " lambda values)").c_str() : "",
                 report.merged_tensors, report.copied_tensors, report.copied_shards, use.wall_s);
   }
   return kExitOk;
@@ -111,15 +121,28 @@ int run_static(const StaticArgs& args) {
 Command add_static(CLI::App& app) {
   auto* cmd = app.add_subcommand("static", "Merge every expert with a static operator and compile a checkpoint or an adapter");
   auto args = std::make_shared<StaticArgs>();
-  cmd->add_option("--method", args->method, "wa: weighted average; ta: task arithmetic (weighted sum)")
-      ->check(CLI::IsMember({"wa", "ta"}))->capture_default_str();
+  cmd->add_option("--method", args->method,
+                  "wa: weighted average; ta: task arithmetic; ties: trim, elect sign, disjoint mean; iso-c: isotropic "
+                  "spectrum; iso-cts: common + task-specific subspaces; tsv: task singular vectors")
+      ->check(CLI::IsMember({"wa", "ta", "ties", "iso-c", "iso-cts", "tsv"}))->capture_default_str();
+  cmd->add_option("--space", args->space, "core: merge the Core Space cores (exact, fast); weight: merge the dense updates as the original papers do")
+      ->check(CLI::IsMember({"core", "weight"}))->capture_default_str();
+  cmd->add_option("--density", args->density, "ties: fraction of entries kept per expert, in (0, 1]")
+      ->check(CLI::Range(0.0, 1.0))->capture_default_str();
+  cmd->add_option("--sign-method", args->sign_method, "ties: elect signs by the sum of values (mass) or of their signs (count)")
+      ->check(CLI::IsMember({"mass", "count"}))->capture_default_str();
+  cmd->add_option("--common-fraction", args->common_fraction, "iso-cts: share of the common subspace, in (0, 1]")
+      ->check(CLI::Range(0.0, 1.0))->capture_default_str();
   cmd->add_option("--base", args->base, "Base checkpoint folder (required for --format checkpoint)");
   cmd->add_option("--expert", args->experts, "Expert adapter folder (repeat for each expert)");
   cmd->add_option("--experts-dir", args->experts_dir, "Folder whose subfolders (name order) are the experts");
   cmd->add_option("--out", args->out, "Output folder (must not exist unless --force)")->required();
   cmd->add_option("--format", args->format, "checkpoint: W0 + lambda*dW folded; adapter: a merged PEFT adapter")
       ->check(CLI::IsMember({"checkpoint", "adapter"}))->capture_default_str();
-  cmd->add_option("--lambda", args->lambda, "Scale of the merged update")->capture_default_str();
+  cmd->add_option("--lambda", args->lambda,
+                  "Scale of the merged update: one value, a list 0.1,0.5,0.8 or a range 0.1:1.0:0.1 (one output per value in "
+                  "OUT/lambda-<value>/). The paper's validated values: 0.8 for ties, 0.3 for tsv, 0.4 for iso-cts")
+      ->capture_default_str();
   cmd->add_option("--weights", args->weights, "Per-expert weights w1,w2,... in expert order (default all 1)");
   cmd->add_option("--dtype", args->dtype, "dtype of merged tensors: base, f32, bf16, f16 (other tensors are copied as they are)")
       ->check(CLI::IsMember({"base", "f32", "bf16", "f16"}))->capture_default_str();

@@ -6,6 +6,8 @@ add_library(pwmerge_merge
   src/core_space.cpp
   src/operators.cpp
   src/nonlinear_operators.cpp
+  src/sparse_matrix.cpp
+  src/sparse_ties.cpp
   src/static_merge.cpp
   src/interface.cpp
   src/compiler.cpp
@@ -17,6 +19,6 @@ target_include_directories(pwmerge_merge PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
 target_link_libraries(pwmerge_merge
   PUBLIC pwmerge::formats Eigen3::Eigen
-  PRIVATE pwmerge_flags Threads::Threads)
+  PRIVATE pwmerge_flags Threads::Threads SuiteSparse::CXSparse)
 target_compile_features(pwmerge_merge PUBLIC cxx_std_20)
 target_compile_definitions(pwmerge_merge PUBLIC EIGEN_MPL2_ONLY)

@@ -161,6 +161,10 @@ StagedDirectory::StagedDirectory(std::string destination, bool overwrite)
   if (::mkdtemp(pattern.data()) == nullptr)
     throw_error(ErrorCategory::kIo, destination_, "cannot create a staging folder beside it: " + errno_text());
   staging_ = pattern;
+  // mkdtemp creates the folder 0700; the output must get the permissions of any new folder.
+  const mode_t mask = ::umask(0);
+  ::umask(mask);
+  ::chmod(staging_.c_str(), 0777 & ~mask);
 }
 
 StagedDirectory::~StagedDirectory() {

@@ -5,6 +5,7 @@
 #include <pwmerge/formats/output.h>
 #include <pwmerge/formats/safetensors_writer.h>
 #include <pwmerge/formats/sha256.h>
+#include <pwmerge/operators.h>
 #include <pwmerge/version.h>
 
 #include "thread_pool.h"
@@ -58,20 +59,25 @@ Dtype resolve_dtype(OutputDtype requested, Dtype base) {
   return base;
 }
 
-// W0 + dW for one module, encoded in `out_dtype`.
-std::vector<std::byte> fold_module(const Checkpoint& base, const BankModule& module, const LowRankUpdate& update,
+// W0 + lambda dW for one module, encoded in `out_dtype`; `scratch` is the caller's buffer.
+std::vector<std::byte> fold_module(const Checkpoint& base, const BankModule& module, const ModuleUpdate& update, double lambda,
                                    Dtype out_dtype) {
   const TensorLocation& where = base.at(module.base_tensor);
   const TensorInfo& t = *where.tensor;
   const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
-  PWM_ASSERT(update.b.rows() == m && update.a.cols() == n);
   std::vector<float> w(static_cast<std::size_t>(t.numel()));
   decode_to_float(t.dtype, base.data(where), w);
   base.release(where);
   Eigen::Map<RowMajorF> weights(w.data(), m, n);
-  const Eigen::MatrixXf b = update.b.cast<float>();
-  const RowMajorF a = update.a.cast<float>();
-  weights.noalias() += b * a;
+  if (update.is_dense()) {
+    PWM_ASSERT(update.dense.rows() == m && update.dense.cols() == n);
+    weights += (lambda * update.dense).cast<float>();
+  } else {
+    PWM_ASSERT(update.low_rank.b.rows() == m && update.low_rank.a.cols() == n);
+    const Eigen::MatrixXf b = (lambda * update.low_rank.b).cast<float>();
+    const RowMajorF a = update.low_rank.a.cast<float>();
+    weights.noalias() += b * a;
+  }
   if (!weights.allFinite())
     throw Error(ErrorCategory::kNumeric, base.folder(), module.base_tensor, Error::kNoOffset,
                 "merged weight is not finite (the update overflows float)");
@@ -87,25 +93,15 @@ std::vector<std::byte> encode_f32(const RowMajorD& m) {
   return out;
 }
 
-struct AdapterFactors {
-  std::vector<std::byte> lora_a, lora_b;
-  ModuleReport report;
-};
-
-// In PEFT's convention (Linear: lora_B [out, k] @ lora_A [k, in]; fan_in_fan_out transposed).
-AdapterFactors adapter_factors(const BankModule& module, const LowRankUpdate& merged, const CompileOptions& options) {
-  TruncationReport truncation;
-  const LowRankUpdate update = options.out_rank ? truncate_update(merged, *options.out_rank, &truncation) : merged;
-  AdapterFactors f;
-  f.report = {module.module, update.rank(), truncation.dropped_energy_fraction};
-  if (module.fan_in_fan_out) {
-    f.lora_a = encode_f32(update.b.transpose());
-    f.lora_b = encode_f32(update.a.transpose());
-  } else {
-    f.lora_a = encode_f32(update.a);
-    f.lora_b = encode_f32(update.b);
+// The update as the factors an adapter stores (truncated when asked; dense updates need a rank).
+LowRankUpdate adapter_update(const BankModule& module, const ModuleUpdate& merged, const CompileOptions& options, TruncationReport* truncation) {
+  if (merged.is_dense()) {
+    if (!options.out_rank)
+      throw_error(ErrorCategory::kUsage, module.module,
+                  "this weight-space merge gives a full-rank update; pass --out-rank N to store it as an adapter");
+    return truncate_dense(merged.dense, *options.out_rank, truncation);
   }
-  return f;
+  return options.out_rank ? truncate_update(merged.low_rank, *options.out_rank, truncation) : merged.low_rank;
 }
 
 // Rank of a module's merged update as compile() will write it (shapes must be known up front).
@@ -115,46 +111,98 @@ std::int64_t planned_rank(const BankModule& module, const CompileOptions& option
   return options.out_rank ? std::min(core, *options.out_rank) : core;
 }
 
+// Per-variant bytes of one module: folded tensors (checkpoint) or factor pairs (adapter).
+struct ModuleResult {
+  std::vector<std::vector<std::byte>> tensors;  // checkpoint: one per variant
+  std::vector<std::pair<std::vector<std::byte>, std::vector<std::byte>>> factors;  // adapter: (A, B) per variant
+  ModuleReport report;
+};
+
 class Compilation {
  public:
   Compilation(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress)
       : request_(request), options_(options), progress_(progress), pool_(options.resolved_threads()) {
-    for (const auto& m : request.bank->modules()) total_modules_ += 1, by_tensor_.emplace(m.base_tensor, &m);
+    for (const auto& m : request.bank->modules()) by_tensor_.emplace(m.base_tensor, &m);
+    // A sweep holds one result per value for every module in flight: keep fewer in flight.
+    window_ = request.lambdas.size() > 1 ? pool_.size() + 1 : 2 * static_cast<std::size_t>(pool_.size());
   }
 
   CompileReport run() {
     StagedDirectory stage(options_.out_dir, options_.force);
     report_.out_dir = options_.out_dir;
     report_.format = options_.format;
-    if (options_.format == OutputFormat::kCheckpoint) write_checkpoint(stage);
-    else write_adapter(stage);
-    copy_frozen_files_for_adapter(stage);
-    const Json interface = prove_interface(stage);
-    write_manifest(stage, interface);
+    for (const double lambda : request_.lambdas) {
+      const std::string relative = request_.lambdas.size() == 1 ? "" : lambda_folder_name(lambda);
+      variants_.push_back({lambda, relative, fs::path(stage.staging()) / relative});
+    }
+    if (options_.format == OutputFormat::kCheckpoint) write_checkpoints(stage);
+    else write_adapters(stage);
+    std::sort(report_.modules.begin(), report_.modules.end(),
+              [](const ModuleReport& a, const ModuleReport& b) { return a.module < b.module; });
+    const Json inputs = hash_inputs();
+    for (const auto& v : variants_) {
+      copy_frozen_files_for_adapter(stage, v);
+      const Json interface = prove_interface(v);
+      report_.outputs.push_back(write_manifest(stage, v, inputs, interface));
+    }
     stage.commit();
+    for (auto& out : report_.outputs)
+      out.out_dir = (fs::path(options_.out_dir) / out.out_dir).lexically_normal().string();
     return std::move(report_);
   }
 
  private:
-  void tick() {
-    ++done_modules_;
-    if (progress_) progress_(done_modules_, total_modules_);
+  struct Variant {
+    double lambda;
+    std::string relative;  // "" or lambda-<value>
+    fs::path folder;       // inside the stage
+  };
+
+  std::string path_in(StagedDirectory& stage, const Variant& v, const std::string& file) {
+    return stage.path_for(v.relative.empty() ? file : v.relative + "/" + file);
   }
 
-  void write_checkpoint(StagedDirectory& stage) {
+  void tick() {
+    ++done_modules_;
+    if (progress_) progress_(done_modules_, request_.bank->modules().size());
+  }
+
+  ModuleResult fold_all(const BankModule& module, const std::vector<Dtype>& dtypes) const {
+    const ModuleUpdate update = request_.update(module);
+    ModuleResult r;
+    for (std::size_t v = 0; v < variants_.size(); ++v)
+      r.tensors.push_back(fold_module(*request_.base, module, update, variants_[v].lambda, dtypes[v]));
+    r.report = {module.module, update.is_dense() ? static_cast<std::int64_t>(std::min(module.rows, module.cols)) : update.low_rank.rank(),
+                0.0, update.diagnostics};
+    return r;
+  }
+
+  ModuleResult factors_all(const BankModule& module) const {
+    const ModuleUpdate merged = request_.update(module);
+    TruncationReport truncation;
+    const LowRankUpdate update = adapter_update(module, merged, options_, &truncation);
+    ModuleResult r;
+    r.report = {module.module, update.rank(), truncation.dropped_energy_fraction, merged.diagnostics};
+    for (const auto& v : variants_) {
+      // PEFT's convention: Linear stores lora_B [out, k] @ lora_A [k, in]; Conv1D the transpose.
+      const RowMajorD b = v.lambda * update.b, a = update.a;
+      if (module.fan_in_fan_out) r.factors.emplace_back(encode_f32(b.transpose()), encode_f32(a.transpose()));
+      else r.factors.emplace_back(encode_f32(a), encode_f32(b));
+    }
+    return r;
+  }
+
+  void write_checkpoints(StagedDirectory& stage) {
     const Checkpoint& base = *request_.base;
     std::uint64_t total_data = 0;
     bool sizes_changed = false;
-    std::vector<std::pair<std::string, std::string>> weight_map;
     for (std::size_t s = 0; s < base.shards().size(); ++s) {
       const SafetensorsFile& shard = base.shards()[s];
       const std::string& shard_name = base.shard_names()[s];
-      const std::string out_path = stage.path_for(shard_name);
       std::vector<const BankModule*> merged(shard.tensors().size(), nullptr);
       std::vector<TensorPlan> plans;
       for (std::size_t i = 0; i < shard.tensors().size(); ++i) {
         const TensorInfo& t = shard.tensors()[i];
-        weight_map.emplace_back(t.name, shard_name);
         const auto it = by_tensor_.find(t.name);
         Dtype dtype = t.dtype;
         if (it != by_tensor_.end()) {
@@ -166,79 +214,74 @@ class Compilation {
         sizes_changed = sizes_changed || dtype != t.dtype;
       }
       if (std::none_of(merged.begin(), merged.end(), [](const BankModule* m) { return m != nullptr; })) {
-        copy_file_verbatim(shard.path(), out_path);
+        for (const auto& v : variants_) copy_file_verbatim(shard.path(), path_in(stage, v, shard_name));
         report_.copied_shards += 1;
         report_.copied_tensors += shard.tensors().size();
         continue;
       }
       std::map<std::string, std::string> metadata = shard.metadata();
       metadata["format"] = "pt";
-      SafetensorsWriter writer(out_path, plans, metadata);
-      // Keep a bounded window of merged tensors in flight ahead of the writer.
-      const std::size_t window = 2 * static_cast<std::size_t>(pool_.size());
-      std::vector<std::future<std::vector<std::byte>>> futures(plans.size());
+      std::vector<std::unique_ptr<SafetensorsWriter>> writers;
+      for (const auto& v : variants_) writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, shard_name), plans, metadata));
+      // A bounded window of modules in flight ahead of the writers.
+      std::vector<std::future<ModuleResult>> futures(plans.size());
       std::size_t next = 0, in_flight = 0;
       for (std::size_t i = 0; i < plans.size(); ++i) {
-        for (; next < plans.size() && in_flight < window; ++next) {
+        for (; next < plans.size() && in_flight < window_; ++next) {
           if (!merged[next]) continue;
           const BankModule* module = merged[next];
-          const Dtype dtype = plans[next].dtype;
-          futures[next] = pool_.submit([this, module, dtype] {
-            return fold_module(*request_.base, *module, request_.update(*module), dtype);
-          });
+          const std::vector<Dtype> dtypes(variants_.size(), plans[next].dtype);
+          futures[next] = pool_.submit([this, module, dtypes] { return fold_all(*module, dtypes); });
           ++in_flight;
         }
         const TensorInfo& t = shard.tensors()[i];
         if (merged[i]) {
-          const std::vector<std::byte> bytes = futures[i].get();
+          ModuleResult result = futures[i].get();
           --in_flight;
-          writer.write_tensor(t.name, bytes);
+          for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(t.name, result.tensors[v]);
           report_.merged_tensors += 1;
-          report_.modules.push_back({merged[i]->module, planned_rank(*merged[i], options_), 0.0});
+          report_.modules.push_back(std::move(result.report));
           tick();
         } else {
-          writer.write_tensor(t.name, shard.data(t));
+          for (auto& w : writers) w->write_tensor(t.name, shard.data(t));
           shard.release(t);
           report_.copied_tensors += 1;
         }
       }
-      writer.finish();
+      for (auto& w : writers) w->finish();
     }
     if (base.sharded()) {
       const std::string index_source = (fs::path(base.folder()) / kIndexFileName).string();
-      const std::string index_out = stage.path_for(std::string(kIndexFileName));
-      if (!sizes_changed) {
-        copy_file_verbatim(index_source, index_out);
-      } else {
+      std::string rewritten;
+      if (sizes_changed) {
         // Keep the base's index (unknown keys included) and correct total_size.
         Json index = read_json_file(index_source);
         index["metadata"]["total_size"] = total_data;
-        write_text_file(index_out, index.dump(2) + "\n");
+        rewritten = index.dump(2) + "\n";
+      }
+      for (const auto& v : variants_) {
+        const std::string out = path_in(stage, v, std::string(kIndexFileName));
+        if (sizes_changed) write_text_file(out, rewritten);
+        else copy_file_verbatim(index_source, out);
       }
     }
-    copy_non_tensor_files(stage);
-  }
-
-  void copy_non_tensor_files(StagedDirectory& stage) {
-    const Checkpoint& base = *request_.base;
     std::set<std::string> handled(base.shard_names().begin(), base.shard_names().end());
     handled.emplace(kIndexFileName);
     handled.emplace(kManifestName);
     for (const auto& rel : files_below(base.folder()))
-      if (!handled.count(rel)) copy_file_verbatim((fs::path(base.folder()) / rel).string(), stage.path_for(rel));
+      if (!handled.count(rel))
+        for (const auto& v : variants_) copy_file_verbatim((fs::path(base.folder()) / rel).string(), path_in(stage, v, rel));
   }
 
-  void write_adapter(StagedDirectory& stage) {
+  void write_adapters(StagedDirectory& stage) {
     const auto& modules = request_.bank->modules();
     if (modules.empty()) throw_error(ErrorCategory::kUsage, "", "the experts adapt no module; there is nothing to merge");
     const bool fifo = modules.front().fan_in_fan_out;
     for (const auto& m : modules)
       if (m.fan_in_fan_out != fifo)
-        throw_error(ErrorCategory::kUnsupported, m.module,
-                    "mixes fan_in_fan_out and regular modules; one PEFT adapter cannot hold both");
+        throw_error(ErrorCategory::kUnsupported, m.module, "mixes fan_in_fan_out and regular modules; one PEFT adapter cannot hold both");
     std::vector<TensorPlan> plans;
     std::unordered_map<std::string, std::pair<std::size_t, bool>> tensor_to_module;  // -> (module, is_A)
-    std::map<std::int64_t, std::size_t> rank_votes;
     for (std::size_t i = 0; i < modules.size(); ++i) {
       const BankModule& m = modules[i];
       const auto k = static_cast<std::uint64_t>(planned_rank(m, options_));
@@ -248,13 +291,14 @@ class Compilation {
       plans.push_back({prefix + ".lora_B.weight", Dtype::kF32, {out, k}});
       tensor_to_module[plans[plans.size() - 2].name] = {i, true};
       tensor_to_module[plans.back().name] = {i, false};
-      rank_votes[static_cast<std::int64_t>(k)] += 1;
     }
     plans = reference_order(std::move(plans));
-    SafetensorsWriter writer(stage.path_for(std::string(kAdapterWeightsName)), plans);
-    std::vector<std::shared_future<AdapterFactors>> futures(modules.size());
+    std::vector<std::unique_ptr<SafetensorsWriter>> writers;
+    for (const auto& v : variants_)
+      writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, std::string(kAdapterWeightsName)), plans));
+    std::vector<std::shared_future<ModuleResult>> futures(modules.size());
     std::vector<int> remaining(modules.size(), 2);
-    // Modules in the order the writer first needs them; the pool works a window ahead.
+    // Modules in the order the writers first need them; the pool works a window ahead.
     std::vector<std::size_t> order, position(modules.size(), modules.size());
     for (const auto& p : plans) {
       const std::size_t mi = tensor_to_module.at(p.name).first;
@@ -263,41 +307,42 @@ class Compilation {
         order.push_back(mi);
       }
     }
-    const std::size_t window = 2 * static_cast<std::size_t>(pool_.size());
     std::size_t submitted = 0;
     for (const auto& p : plans) {
       const auto [mi, is_a] = tensor_to_module.at(p.name);
-      for (; submitted < order.size() && submitted <= position[mi] + window; ++submitted) {
+      for (; submitted < order.size() && submitted <= position[mi] + window_; ++submitted) {
         const BankModule* module = &modules[order[submitted]];
-        futures[order[submitted]] = pool_.submit([this, module] {
-          return adapter_factors(*module, request_.update(*module), options_);
-        }).share();
+        futures[order[submitted]] = pool_.submit([this, module] { return factors_all(*module); }).share();
       }
-      const AdapterFactors& f = futures[mi].get();
-      writer.write_tensor(p.name, is_a ? f.lora_a : f.lora_b);
+      const ModuleResult& r = futures[mi].get();
+      for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(p.name, is_a ? r.factors[v].first : r.factors[v].second);
       if (--remaining[mi] == 0) {
-        report_.modules.push_back(f.report);
+        report_.modules.push_back(r.report);
         report_.merged_tensors += 1;
         futures[mi] = {};
         tick();
       }
     }
-    writer.finish();
-    std::sort(report_.modules.begin(), report_.modules.end(),
-              [](const ModuleReport& a, const ModuleReport& b) { return a.module < b.module; });
+    for (auto& w : writers) w->finish();
 
     // Scale 1 everywhere: lora_alpha = r, and alpha_pattern = rank_pattern where ranks differ.
+    std::map<std::int64_t, std::size_t> rank_votes;
+    for (const auto& m : report_.modules) rank_votes[m.rank] += 1;
     const std::int64_t r = std::max_element(rank_votes.begin(), rank_votes.end(), [](const auto& a, const auto& b) {
                              return a.second < b.second;
                            })->first;
     Json rank_pattern = Json::object(), alpha_pattern = Json::object(), targets = Json::array();
-    for (const auto& m : report_.modules) {
-      targets.push_back(m.module);
-      if (m.rank != r) {
+    std::vector<std::string> names;
+    for (const auto& m : report_.modules) names.push_back(m.module);
+    std::sort(names.begin(), names.end());
+    for (const auto& name : names) {
+      targets.push_back(name);
+      const auto it = std::find_if(report_.modules.begin(), report_.modules.end(), [&](const ModuleReport& x) { return x.module == name; });
+      if (it->rank != r) {
         std::string escaped;
-        for (char c : m.module) escaped += (c == '.' ? std::string("\\.") : std::string(1, c));
-        rank_pattern[escaped] = m.rank;
-        alpha_pattern[escaped] = m.rank;
+        for (char c : name) escaped += (c == '.' ? std::string("\\.") : std::string(1, c));
+        rank_pattern[escaped] = it->rank;
+        alpha_pattern[escaped] = it->rank;
       }
     }
     const AdapterConfig& first = request_.bank->experts().front().config();
@@ -309,11 +354,11 @@ class Compilation {
         {"rank_pattern", rank_pattern}, {"target_modules", targets},
         {"task_type", first.task_type.empty() ? Json(nullptr) : Json(first.task_type)}, {"use_dora", false},
         {"use_rslora", false}};
-    write_text_file(stage.path_for(std::string(kAdapterConfigName)), config.dump(2) + "\n");
+    for (const auto& v : variants_) write_text_file(path_in(stage, v, std::string(kAdapterConfigName)), config.dump(2) + "\n");
   }
 
   // Frozen files travel with an adapter too, so the runtime loads the same normalization.
-  void copy_frozen_files_for_adapter(StagedDirectory& stage) {
+  void copy_frozen_files_for_adapter(StagedDirectory& stage, const Variant& v) {
     if (options_.format != OutputFormat::kAdapter) return;
     for (const auto& file : request_.profile.frozen_files) {
       std::vector<std::string> sources;
@@ -323,14 +368,14 @@ class Compilation {
         const fs::path p = fs::path(folder) / file;
         std::error_code ec;
         if (fs::exists(p, ec)) {
-          copy_file_verbatim(p.string(), stage.path_for(file));
+          copy_file_verbatim(p.string(), path_in(stage, v, file));
           break;
         }
       }
     }
   }
 
-  Json prove_interface(StagedDirectory& stage) {
+  Json prove_interface(const Variant& v) {
     const InterfaceProfile& profile = request_.profile;
     Json proof = {{"profile", profile.to_json()}, {"checks", request_.interface_checks_disabled ? "disabled" : "enforced"}};
     if (profile.empty()) {
@@ -340,11 +385,11 @@ class Compilation {
     std::vector<std::string> problems;
     Json tensors = Json::array(), files = Json::array();
     if (request_.base) {
-      const auto digests = frozen_tensor_digests(profile, *request_.base);
-      for (const auto& d : digests) tensors.push_back(d.to_json());
+      if (!base_frozen_digests_) base_frozen_digests_ = frozen_tensor_digests(profile, *request_.base);
+      for (const auto& d : *base_frozen_digests_) tensors.push_back(d.to_json());
       if (options_.format == OutputFormat::kCheckpoint) {
-        const Checkpoint out = Checkpoint::open(stage.staging());
-        for (const auto& d : digests) {
+        const Checkpoint out = Checkpoint::open(v.folder.string());
+        for (const auto& d : *base_frozen_digests_) {
           const TensorLocation& b = request_.base->at(d.name);
           const TensorLocation* o = out.find(d.name);
           const auto bb = request_.base->data(b);
@@ -357,7 +402,7 @@ class Compilation {
       }
       for (const auto& d : frozen_file_digests(profile, request_.base->folder())) {
         files.push_back(d.to_json());
-        const fs::path staged = fs::path(stage.staging()) / d.name;
+        const fs::path staged = v.folder / d.name;
         std::error_code ec;
         if (!fs::exists(staged, ec) || sha256_file(staged.string()) != d.sha256)
           problems.push_back("frozen file " + d.name + " differs from the base");
@@ -366,7 +411,7 @@ class Compilation {
       // Adapter merged without a base: the proof is that no LoRA touches a frozen tensor.
       for (const auto& m : request_.bank->modules())
         if (profile.is_frozen_tensor(m.base_tensor)) problems.push_back("LoRA on frozen tensor " + m.base_tensor);
-      for (const auto& d : frozen_file_digests(profile, stage.staging())) files.push_back(d.to_json());
+      for (const auto& d : frozen_file_digests(profile, v.folder.string())) files.push_back(d.to_json());
     }
     if (!problems.empty() && !request_.interface_checks_disabled)
       throw_error(ErrorCategory::kInterface, options_.out_dir, "output would change the frozen action interface: " + problems.front());
@@ -377,34 +422,44 @@ class Compilation {
     return proof;
   }
 
-  void write_manifest(StagedDirectory& stage, const Json& interface) {
+  Json hash_inputs() {
     Json inputs = Json::object();
     if (request_.base) inputs["base"] = {{"files", hash_files(pool_, request_.base->folder(), files_below(request_.base->folder()))}};
     Json experts = Json::array();
     for (const auto& e : request_.bank->experts())
       experts.push_back({{"name", e.name()}, {"files", hash_files(pool_, e.folder(), files_below(e.folder()))}});
     inputs["experts"] = experts;
-    std::vector<std::string> outputs = files_below(stage.staging());
-    outputs.erase(std::remove(outputs.begin(), outputs.end(), std::string(kManifestName)), outputs.end());
-    const Json output_files = hash_files(pool_, stage.staging(), outputs, &report_.files);
+    return inputs;
+  }
 
+  VariantReport write_manifest(StagedDirectory& stage, const Variant& v, const Json& inputs, const Json& interface) {
+    VariantReport out;
+    out.lambda = v.lambda;
+    out.out_dir = v.relative;
+    std::vector<std::string> outputs = files_below(v.folder.string());
+    outputs.erase(std::remove(outputs.begin(), outputs.end(), std::string(kManifestName)), outputs.end());
+    const Json output_files = hash_files(pool_, v.folder.string(), outputs, &out.files);
     Json modules = Json::array();
     for (const auto& m : report_.modules) {
       Json entry = {{"module", m.module}, {"rank", m.rank}};
       if (options_.out_rank) entry["dropped_energy_fraction"] = m.dropped_energy_fraction;
+      if (!m.diagnostics.empty()) entry["diagnostics"] = m.diagnostics;
       modules.push_back(entry);
     }
-    report_.manifest = {
+    Json merge = request_.merge_record;
+    merge["lambda"] = v.lambda;
+    out.manifest = {
         {"tool", {{"name", "pwmerge"}, {"version", kVersion}, {"commit", kGitCommit}}},
         {"format", options_.format == OutputFormat::kCheckpoint ? "checkpoint" : "adapter"},
         {"dtype", output_dtype_name(options_.dtype)},
-        {"merge", request_.merge_record},
+        {"merge", merge},
         {"interface", interface},
         {"inputs", inputs},
         {"outputs", output_files},
         {"modules", modules}};
-    if (options_.out_rank) report_.manifest["out_rank"] = *options_.out_rank;
-    write_text_file(stage.path_for(std::string(kManifestName)), report_.manifest.dump(2) + "\n");
+    if (options_.out_rank) out.manifest["out_rank"] = *options_.out_rank;
+    write_text_file(path_in(stage, v, std::string(kManifestName)), out.manifest.dump(2) + "\n");
+    return out;
   }
 
   const CompileRequest& request_;
@@ -412,7 +467,10 @@ class Compilation {
   const ProgressCallback& progress_;
   detail::ThreadPool pool_;
   std::unordered_map<std::string, const BankModule*> by_tensor_;
-  std::size_t total_modules_ = 0, done_modules_ = 0;
+  std::vector<Variant> variants_;
+  std::size_t window_ = 1;
+  std::size_t done_modules_ = 0;
+  std::optional<std::vector<FrozenDigest>> base_frozen_digests_;
   CompileReport report_;
 };
 
@@ -441,14 +499,14 @@ bool CompileOptions::is_valid(bool have_base, std::string* error) const {
     if (error) *error = text;
     return false;
   };
-  if (out_dir.empty()) return fail("out = \"\", violated constraint: an output folder is required");
+  if (out_dir.empty()) return fail("--out = \"\", violated constraint: an output folder is required");
   if (format == OutputFormat::kCheckpoint && !have_base)
-    return fail("base = (none), violated constraint: checkpoint output needs --base (or use --format adapter)");
-  if (out_rank && *out_rank < 1) return fail("out-rank = " + std::to_string(*out_rank) + ", violated constraint: out-rank >= 1");
+    return fail("--base = (none), violated constraint: checkpoint output needs --base (or use --format adapter)");
+  if (out_rank && *out_rank < 1) return fail("--out-rank = " + std::to_string(*out_rank) + ", violated constraint: out-rank >= 1");
   if (out_rank && format != OutputFormat::kAdapter)
-    return fail("out-rank is set, violated constraint: --out-rank applies to --format adapter only");
+    return fail("--out-rank is set, violated constraint: --out-rank applies to --format adapter only");
   if (format == OutputFormat::kAdapter && dtype != OutputDtype::kBase && dtype != OutputDtype::kF32)
-    return fail(std::string("dtype = ") + output_dtype_name(dtype) + ", violated constraint: adapters are written in f32");
+    return fail(std::string("--dtype = ") + output_dtype_name(dtype) + ", violated constraint: adapters are written in f32");
   return true;
 }
 
@@ -457,19 +515,36 @@ unsigned CompileOptions::resolved_threads() const {
 }
 
 Json CompileReport::to_json() const {
-  Json files_json = Json::array();
-  for (const auto& f : files) files_json.push_back({{"path", f.path}, {"bytes", f.bytes}, {"sha256", f.sha256}});
+  Json outputs_json = Json::array();
+  for (const auto& o : outputs) {
+    Json files_json = Json::array();
+    for (const auto& f : o.files) files_json.push_back({{"path", f.path}, {"bytes", f.bytes}, {"sha256", f.sha256}});
+    outputs_json.push_back({{"lambda", o.lambda}, {"out_dir", o.out_dir}, {"files", files_json},
+                            {"interface", o.manifest.value("interface", Json::object())}});
+  }
+  Json modules_json = Json::array();
+  for (const auto& m : modules) {
+    Json entry = {{"module", m.module}, {"rank", m.rank}};
+    if (m.dropped_energy_fraction != 0) entry["dropped_energy_fraction"] = m.dropped_energy_fraction;
+    if (!m.diagnostics.empty()) entry["diagnostics"] = m.diagnostics;
+    modules_json.push_back(entry);
+  }
   return {{"out_dir", out_dir},
           {"format", format == OutputFormat::kCheckpoint ? "checkpoint" : "adapter"},
           {"merged_tensors", merged_tensors},
           {"copied_tensors", copied_tensors},
           {"copied_shards", copied_shards},
-          {"files", files_json},
-          {"interface", manifest.value("interface", Json::object())}};
+          {"outputs", outputs_json},
+          {"modules", modules_json}};
 }
 
 CompileReport compile(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress) {
   PWM_ASSERT(request.bank && request.update);
+  if (request.lambdas.empty()) throw_error(ErrorCategory::kUsage, "", "lambda is an empty list");
+  for (std::size_t i = 0; i < request.lambdas.size(); ++i)
+    for (std::size_t j = 0; j < i; ++j)
+      if (lambda_folder_name(request.lambdas[i]) == lambda_folder_name(request.lambdas[j]))
+        throw_error(ErrorCategory::kUsage, "", "lambda value " + lambda_folder_name(request.lambdas[i]).substr(7) + " is listed twice");
   std::string error;
   if (!options.is_valid(request.base != nullptr, &error)) throw_error(ErrorCategory::kUsage, "", error);
   return Compilation(request, options, progress).run();

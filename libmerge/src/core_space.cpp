@@ -1,6 +1,7 @@
 #include <pwmerge/core_space.h>
 
 #include <pwmerge/error.h>
+#include <pwmerge/nonlinear_operators.h>
 
 namespace pwmerge {
 
@@ -94,6 +95,22 @@ LowRankUpdate truncate_update(const LowRankUpdate& update, Eigen::Index rank, Tr
     report->dropped_energy_fraction = total > 0 ? s.tail(s.size() - keep).squaredNorm() / total : 0.0;
   }
   return {qb * u * s.head(keep).asDiagonal(), v.transpose() * qa.transpose()};
+}
+
+}  // namespace pwmerge
+
+namespace pwmerge {
+
+LowRankUpdate truncate_dense(const Eigen::MatrixXd& update, Eigen::Index rank, TruncationReport* report) {
+  PWM_ASSERT(rank >= 1);
+  const ThinSvd svd = thin_svd(update);
+  const Eigen::Index keep = std::min<Eigen::Index>(rank, svd.s.size());
+  if (report) {
+    const double total = svd.s.squaredNorm();
+    report->kept = keep;
+    report->dropped_energy_fraction = total > 0 ? svd.s.tail(svd.s.size() - keep).squaredNorm() / total : 0.0;
+  }
+  return {svd.u.leftCols(keep) * svd.s.head(keep).asDiagonal(), svd.v.leftCols(keep).transpose()};
 }
 
 }  // namespace pwmerge

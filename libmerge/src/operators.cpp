@@ -2,43 +2,77 @@
 
 #include <pwmerge/error.h>
 
+#include <algorithm>
+#include <charconv>
+#include <cstdio>
+#include <cstdlib>
 #include <cmath>
 #include <numeric>
-#include <sstream>
 
 namespace pwmerge {
+namespace {
+
+struct MethodName {
+  MergeMethod method;
+  const char* name;
+};
+constexpr MethodName kMethods[] = {{MergeMethod::kWA, "wa"},     {MergeMethod::kTA, "ta"},        {MergeMethod::kTIES, "ties"},
+                                   {MergeMethod::kISOC, "iso-c"}, {MergeMethod::kISOCTS, "iso-cts"}, {MergeMethod::kTSV, "tsv"}};
+
+std::string number_text(double v) {
+  char buf[64];
+  const auto r = std::to_chars(buf, buf + sizeof buf, v);
+  return std::string(buf, r.ptr);
+}
+
+double parse_double(const std::string& text, const std::string& flag) {
+  double value = 0;
+  const auto r = std::from_chars(text.data(), text.data() + text.size(), value);
+  if (text.empty() || r.ec != std::errc() || r.ptr != text.data() + text.size() || !std::isfinite(value))
+    throw_error(ErrorCategory::kUsage, "", flag + ": '" + text + "' is not a finite number");
+  return value;
+}
+
+}  // namespace
 
 const char* method_name(MergeMethod method) {
-  switch (method) {
-    case MergeMethod::kWA: return "wa";
-    case MergeMethod::kTA: return "ta";
-  }
+  for (const auto& m : kMethods)
+    if (m.method == method) return m.name;
   return "?";
 }
 
 std::optional<MergeMethod> parse_method(const std::string& name) {
-  if (name == "wa") return MergeMethod::kWA;
-  if (name == "ta") return MergeMethod::kTA;
+  for (const auto& m : kMethods)
+    if (name == m.name) return m.method;
   return std::nullopt;
 }
+
+bool is_linear(MergeMethod method) { return method == MergeMethod::kWA || method == MergeMethod::kTA; }
 
 bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const {
   auto fail = [&](const std::string& text) {
     if (error) *error = text;
     return false;
   };
-  if (!std::isfinite(lambda)) return fail("lambda = " + std::to_string(lambda) + ", violated constraint: lambda is finite");
+  if (expert_count == 0) return fail("experts = 0, violated constraint: at least one expert");
+  if (lambdas.empty()) return fail("--lambda is an empty list, violated constraint: at least one value");
+  for (const double l : lambdas)
+    if (!std::isfinite(l)) return fail("--lambda = " + number_text(l) + ", violated constraint: lambda is finite");
+  if (!(density > 0 && density <= 1)) return fail("--density = " + number_text(density) + ", violated constraint: 0 < density <= 1");
+  if (!(common_fraction > 0 && common_fraction <= 1))
+    return fail("--common-fraction = " + number_text(common_fraction) + ", violated constraint: 0 < common-fraction <= 1");
   if (!weights.empty()) {
+    if (!is_linear(method))
+      return fail(std::string("--weights given with method ") + method_name(method) + ", violated constraint: --weights applies to wa and ta");
     if (weights.size() != expert_count)
-      return fail("weights has " + std::to_string(weights.size()) + " values, violated constraint: one weight per expert (" +
+      return fail("--weights has " + std::to_string(weights.size()) + " values, violated constraint: one weight per expert (" +
                   std::to_string(expert_count) + ")");
     for (std::size_t i = 0; i < weights.size(); ++i)
       if (!std::isfinite(weights[i]))
-        return fail("weights[" + std::to_string(i) + "] = " + std::to_string(weights[i]) + ", violated constraint: finite");
+        return fail("--weights[" + std::to_string(i) + "] = " + number_text(weights[i]) + ", violated constraint: finite");
     if (method == MergeMethod::kWA && std::accumulate(weights.begin(), weights.end(), 0.0) == 0.0)
-      return fail("sum of weights = 0, violated constraint: WA divides by the sum of the weights, which must not be 0");
+      return fail("sum of --weights = 0, violated constraint: WA divides by the sum of the weights, which must not be 0");
   }
-  if (expert_count == 0) return fail("experts = 0, violated constraint: at least one expert");
   return true;
 }
 
@@ -47,7 +81,7 @@ std::vector<double> expert_coefficients(const MergeOptions& options, std::size_t
   PWM_ASSERT(options.is_valid(expert_count, &error));
   std::vector<double> w = options.weights.empty() ? std::vector<double>(expert_count, 1.0) : options.weights;
   const double denominator = options.method == MergeMethod::kWA ? std::accumulate(w.begin(), w.end(), 0.0) : 1.0;
-  for (auto& c : w) c = options.lambda * c / denominator;
+  for (auto& c : w) c /= denominator;
   return w;
 }
 
@@ -57,5 +91,43 @@ Eigen::MatrixXd linear_merge(const std::vector<Eigen::MatrixXd>& cores, const st
   for (std::size_t i = 0; i < cores.size(); ++i) merged += coefficient_of[i] * cores[i];
   return merged;
 }
+
+std::vector<double> parse_lambda_list(const std::string& text, const std::string& flag) {
+  std::vector<double> out;
+  if (text.find(':') != std::string::npos) {
+    const auto first = text.find(':'), second = text.find(':', first + 1);
+    if (second == std::string::npos || text.find(':', second + 1) != std::string::npos)
+      throw_error(ErrorCategory::kUsage, "", flag + ": a range is START:STOP:STEP, got '" + text + "'");
+    const double start = parse_double(text.substr(0, first), flag);
+    const double stop = parse_double(text.substr(first + 1, second - first - 1), flag);
+    const double step = parse_double(text.substr(second + 1), flag);
+    if (!(step > 0) || stop < start)
+      throw_error(ErrorCategory::kUsage, "", flag + ": range '" + text + "' needs STEP > 0 and STOP >= START");
+    // Count the points first and compute each as start + i*step, so no error accumulates;
+    // the tolerance keeps STOP when (stop-start)/step is an integer up to rounding.
+    const auto count = static_cast<long long>(std::floor((stop - start) / step + 1e-9)) + 1;
+    if (count > 1000) throw_error(ErrorCategory::kUsage, "", flag + ": range '" + text + "' has more than 1000 values");
+    for (long long i = 0; i < count; ++i) {
+      // 12 significant digits, so 0.1:1.0:0.1 gives 0.3 and not 0.30000000000000004.
+      char buf[32];
+      std::snprintf(buf, sizeof buf, "%.12g", start + static_cast<double>(i) * step);
+      out.push_back(std::strtod(buf, nullptr));
+    }
+    return out;
+  }
+  std::size_t start = 0;
+  for (;;) {
+    const auto comma = text.find(',', start);
+    const double v = parse_double(text.substr(start, comma == std::string::npos ? std::string::npos : comma - start), flag);
+    if (std::find(out.begin(), out.end(), v) != out.end())
+      throw_error(ErrorCategory::kUsage, "", flag + ": value " + number_text(v) + " is listed twice");
+    out.push_back(v);
+    if (comma == std::string::npos) break;
+    start = comma + 1;
+  }
+  return out;
+}
+
+std::string lambda_folder_name(double lambda) { return "lambda-" + number_text(lambda); }
 
 }  // namespace pwmerge

@@ -2,22 +2,85 @@
 
 #include <pwmerge/core_space.h>
 #include <pwmerge/error.h>
+#include <pwmerge/nonlinear_operators.h>
+
+#include "sparse_ties.h"
 
 namespace pwmerge {
+namespace {
 
-UpdateProvider core_space_update(const ExpertBank& bank, const MergeOptions& options) {
+// The method applied to the matrices of the experts that adapt a module.
+Eigen::MatrixXd apply_method(const MergeOptions& options, const std::vector<Eigen::MatrixXd>& tensors,
+                             const std::vector<double>& coefficient_of, Json* diagnostics) {
+  switch (options.method) {
+    case MergeMethod::kWA:
+    case MergeMethod::kTA:
+      return linear_merge(tensors, coefficient_of);
+    case MergeMethod::kTIES: {
+      TiesStats stats;
+      Eigen::MatrixXd merged = ties_merge(tensors, options.density, options.sign_method, &stats);
+      *diagnostics = stats.to_json();
+      return merged;
+    }
+    case MergeMethod::kISOC:
+    case MergeMethod::kISOCTS:
+    case MergeMethod::kTSV: {
+      SpectrumStats stats;
+      Eigen::MatrixXd merged = options.method == MergeMethod::kISOC     ? iso_c_merge(tensors, &stats)
+                               : options.method == MergeMethod::kISOCTS ? iso_cts_merge(tensors, options.common_fraction, &stats)
+                                                                        : tsv_merge(tensors, &stats);
+      *diagnostics = stats.to_json();
+      return merged;
+    }
+  }
+  PWM_ASSERT(false);
+  return {};
+}
+
+}  // namespace
+
+UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& options) {
   std::string error;
   if (!options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
   const std::vector<double> coefficients = expert_coefficients(options, bank.size());
-  return [&bank, coefficients](const BankModule& module) {
+  return [&bank, options, coefficients](const BankModule& module) {
     std::vector<ExpertFactors> factors;
     std::vector<double> coefficient_of;
     for (const auto& entry : module.entries) {
       factors.push_back(bank.load(module, entry));
       coefficient_of.push_back(coefficients[entry.expert]);
     }
-    const CoreSpace space = build_core_space(factors);
-    return space.reconstruct_factors(linear_merge(space.cores, coefficient_of));
+    ModuleUpdate out;
+    if (options.space == MergeSpace::kCore) {
+      const CoreSpace space = build_core_space(factors);
+      out.low_rank = space.reconstruct_factors(apply_method(options, space.cores, coefficient_of, &out.diagnostics));
+      return out;
+    }
+    if (is_linear(options.method)) {
+      // Linear weight-space merges are exactly the concatenated, scaled factors.
+      Eigen::Index total = 0;
+      for (const auto& f : factors) total += f.b.cols();
+      out.low_rank.b.resize(static_cast<Eigen::Index>(module.rows), total);
+      out.low_rank.a.resize(total, static_cast<Eigen::Index>(module.cols));
+      Eigen::Index at = 0;
+      for (std::size_t i = 0; i < factors.size(); ++i) {
+        out.low_rank.b.middleCols(at, factors[i].b.cols()) = coefficient_of[i] * factors[i].b;
+        out.low_rank.a.middleRows(at, factors[i].a.rows()) = factors[i].a;
+        at += factors[i].b.cols();
+      }
+      return out;
+    }
+    if (options.method == MergeMethod::kTIES) {
+      TiesStats stats;
+      out.dense = sparse_ties_merge(factors, options.density, options.sign_method, &stats);
+      out.diagnostics = stats.to_json();
+      return out;
+    }
+    std::vector<Eigen::MatrixXd> dense;
+    for (const auto& f : factors) dense.push_back(f.b * f.a);
+    factors.clear();
+    out.dense = apply_method(options, dense, coefficient_of, &out.diagnostics);
+    return out;
   };
 }
 
@@ -34,8 +97,15 @@ Eigen::MatrixXd weight_space_update(const ExpertBank& bank, const BankModule& mo
 Json static_merge_record(const ExpertBank& bank, const MergeOptions& options) {
   Json experts = Json::array();
   for (const auto& e : bank.experts()) experts.push_back(e.name());
-  Json record = {{"method", method_name(options.method)}, {"space", "core"}, {"lambda", options.lambda}, {"experts", experts}};
+  Json record = {{"method", method_name(options.method)},
+                 {"space", options.space == MergeSpace::kCore ? "core" : "weight"},
+                 {"experts", experts}};
   record["weights"] = options.weights.empty() ? Json(nullptr) : Json(options.weights);
+  if (options.method == MergeMethod::kTIES) {
+    record["density"] = options.density;
+    record["sign_method"] = options.sign_method == SignMethod::kMass ? "mass" : "count";
+  }
+  if (options.method == MergeMethod::kISOCTS) record["common_fraction"] = options.common_fraction;
   return record;
 }
 

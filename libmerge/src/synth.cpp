@@ -248,15 +248,15 @@ bool SynthOptions::is_valid(std::string* error) const {
     return false;
   };
   if (profile != "gr00t-n1.5" && profile != "gr00t-n1.5-tiny")
-    return fail("profile = " + profile + ", violated constraint: gr00t-n1.5 or gr00t-n1.5-tiny");
-  if (experts < 1 || experts > 99) return fail("experts = " + std::to_string(experts) + ", violated constraint: 1 <= experts <= 99");
+    return fail("--profile = " + profile + ", violated constraint: gr00t-n1.5 or gr00t-n1.5-tiny");
+  if (experts < 1 || experts > 99) return fail("--experts = " + std::to_string(experts) + ", violated constraint: 1 <= experts <= 99");
   const std::uint64_t narrowest = 1536 / profile_divisor(profile);
   if (rank < 1 || rank > narrowest)
-    return fail("rank = " + std::to_string(rank) + ", violated constraint: 1 <= rank <= " + std::to_string(narrowest));
-  if (!std::isfinite(alpha) || alpha <= 0) return fail("alpha = " + std::to_string(alpha) + ", violated constraint: alpha > 0");
+    return fail("--rank = " + std::to_string(rank) + ", violated constraint: 1 <= rank <= " + std::to_string(narrowest));
+  if (!std::isfinite(alpha) || alpha <= 0) return fail("--alpha = " + std::to_string(alpha) + ", violated constraint: alpha > 0");
   if (base_dtype != Dtype::kF32 && base_dtype != Dtype::kBF16)
-    return fail("base-dtype = " + std::string(dtype_name(base_dtype)) + ", violated constraint: f32 or bf16");
-  if (out_dir.empty()) return fail("out = \"\", violated constraint: an output folder is required");
+    return fail("--base-dtype = " + std::string(dtype_name(base_dtype)) + ", violated constraint: f32 or bf16");
+  if (out_dir.empty()) return fail("--out = \"\", violated constraint: an output folder is required");
   return true;
 }
 

@@ -58,7 +58,8 @@ class CompilerTest : public ::testing::Test {
     request.bank = &bank;
     request.base = base ? &*base : nullptr;
     request.profile = builtin_gr00t_n15_profile();
-    request.update = core_space_update(bank, merge);
+    request.update = static_merge_update(bank, merge);
+    request.lambdas = merge.lambdas;
     request.merge_record = static_merge_record(bank, merge);
     return compile(request, options);
   }
@@ -74,7 +75,7 @@ TEST_F(CompilerTest, CheckpointEqualsW0PlusLambdaDeltaAndCopiesTheRest) {
   MergeOptions merge;
   merge.method = MergeMethod::kTA;
   merge.weights = {0.5, 2.0};
-  merge.lambda = 0.8;
+  merge.lambdas = {0.8};
   CompileOptions options;
   options.out_dir = dir_ / "out";
   const CompileReport report = run(merge, options);

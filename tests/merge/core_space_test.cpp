@@ -3,6 +3,7 @@
 #include "util/test_util.h"
 
 #include <pwmerge/core_space.h>
+#include <pwmerge/error.h>
 #include <pwmerge/operators.h>
 
 #include <gtest/gtest.h>
@@ -129,17 +130,17 @@ TEST(LowRank, TruncationMatchesEckartYoungAndReportsDroppedEnergy) {
 }
 
 TEST(Operators, CoefficientsOfWaAndTa) {
+  // lambda is applied by the compiler, never folded into the coefficients.
   MergeOptions wa;
   wa.method = MergeMethod::kWA;
-  wa.lambda = 2.0;
-  EXPECT_EQ(expert_coefficients(wa, 4), (std::vector<double>{0.5, 0.5, 0.5, 0.5}));
+  wa.lambdas = {2.0};
+  EXPECT_EQ(expert_coefficients(wa, 4), (std::vector<double>{0.25, 0.25, 0.25, 0.25}));
   wa.weights = {1.0, 3.0};
-  EXPECT_EQ(expert_coefficients(wa, 2), (std::vector<double>{0.5, 1.5}));
+  EXPECT_EQ(expert_coefficients(wa, 2), (std::vector<double>{0.25, 0.75}));
   MergeOptions ta;
   ta.method = MergeMethod::kTA;
   ta.weights = {1.0, 3.0};
-  ta.lambda = 0.5;
-  EXPECT_EQ(expert_coefficients(ta, 2), (std::vector<double>{0.5, 1.5}));
+  EXPECT_EQ(expert_coefficients(ta, 2), (std::vector<double>{1.0, 3.0}));
 }
 
 TEST(Operators, OptionsValidateThemselves) {
@@ -150,12 +151,37 @@ TEST(Operators, OptionsValidateThemselves) {
   EXPECT_NE(error.find("one weight per expert"), std::string::npos) << error;
   o.weights = {1.0, -1.0};
   EXPECT_FALSE(o.is_valid(2, &error));
-  EXPECT_NE(error.find("sum of weights"), std::string::npos) << error;
+  EXPECT_NE(error.find("sum of --weights"), std::string::npos) << error;
   o.method = MergeMethod::kTA;
   EXPECT_TRUE(o.is_valid(2, &error));  // TA does not divide
-  o.lambda = std::numeric_limits<double>::infinity();
+  o.lambdas = {0.5, std::numeric_limits<double>::infinity()};
   EXPECT_FALSE(o.is_valid(2, &error));
   EXPECT_NE(error.find("lambda"), std::string::npos);
+  o.lambdas = {};
+  EXPECT_FALSE(o.is_valid(2, &error));
+  o.lambdas = {1.0};
+  o.method = MergeMethod::kTIES;
+  EXPECT_FALSE(o.is_valid(2, &error));  // weights only for the linear methods
+  EXPECT_NE(error.find("--weights applies to wa and ta"), std::string::npos) << error;
+  o.weights.clear();
+  o.density = 0;
+  EXPECT_FALSE(o.is_valid(2, &error));
+  EXPECT_NE(error.find("density"), std::string::npos);
+  o.density = 1.0;
+  o.common_fraction = 1.5;
+  EXPECT_FALSE(o.is_valid(2, &error));
+  EXPECT_NE(error.find("common-fraction"), std::string::npos);
+}
+
+TEST(Operators, LambdaListsAndRanges) {
+  EXPECT_EQ(parse_lambda_list("0.1,0.5,0.8", "--lambda"), (std::vector<double>{0.1, 0.5, 0.8}));
+  const auto range = parse_lambda_list("0.1:1.0:0.1", "--lambda");
+  ASSERT_EQ(range.size(), 10u);
+  EXPECT_EQ(range[2], 0.3);
+  EXPECT_EQ(range.back(), 1.0);
+  EXPECT_EQ(lambda_folder_name(0.3), "lambda-0.3");
+  EXPECT_EQ(lambda_folder_name(1.0), "lambda-1");
+  for (const char* bad : {"", "abc", "0.1,,0.2", "1:0:0.1", "0:1:0", "0:1", "0.5,0.5", "nan"}) EXPECT_THROW(parse_lambda_list(bad, "--lambda"), Error) << bad;
 }
 
 }  // namespace

@@ -41,7 +41,7 @@ void expect_merge_matches_dense(const std::vector<std::string>& names, MergeMeth
   TempDir dir;
   CompileRequest request;
   request.bank = &bank;
-  request.update = core_space_update(bank, merge);
+  request.update = static_merge_update(bank, merge);
   request.merge_record = static_merge_record(bank, merge);
   CompileOptions options;
   options.out_dir = dir / "merged";

@@ -9,8 +9,13 @@
 // (lora_alpha = r, alpha_pattern = rank_pattern where ranks differ per module), optionally
 // truncated to --out-rank by SVD with the dropped energy reported.
 //
-// Both write pwmerge.json: tool version, merge method and parameters, sha256 of every input
-// and output file, the interface profile with the digests of every frozen tensor and file.
+// Both write pwmerge.json: tool version, merge method and parameters, lambda, sha256 of every
+// input and output file, the interface profile with the digests of every frozen tensor and
+// file, and each module's rank and method diagnostics.
+//
+// Several lambdas (a sweep) give one complete output per value in OUT/lambda-<value>/, from
+// one computation of every module's update: lambda only scales the final dW. Shards without
+// adapted tensors are then copied once per value, never re-encoded.
 //
 // Contract
 //  * Everything is written into a staging folder beside the destination, fsynced, re-checked
@@ -57,16 +62,19 @@ struct CompileRequest {
   const Checkpoint* base = nullptr;  // required for checkpoint output
   InterfaceProfile profile;
   bool interface_checks_disabled = false;
-  // The merged update of one module in the base tensor layout (lambda included).
-  std::function<LowRankUpdate(const BankModule&)> update;
+  // The merged update of one module in the base tensor layout, before lambda.
+  std::function<ModuleUpdate(const BankModule&)> update;
+  // One output per value; a single value writes straight into out_dir.
+  std::vector<double> lambdas = {1.0};
   // Method and parameters, recorded verbatim in the manifest.
   Json merge_record;
 };
 
 struct ModuleReport {
   std::string module;
-  std::int64_t rank = 0;
+  std::int64_t rank = 0;                 // rank of the written update (min(m, n) when dense)
   double dropped_energy_fraction = 0.0;  // adapter output with out_rank
+  Json diagnostics = Json::object();     // the method's per-module numbers
 };
 
 struct OutputFileRecord {
@@ -75,15 +83,21 @@ struct OutputFileRecord {
   std::string sha256;
 };
 
+struct VariantReport {
+  double lambda = 1.0;
+  std::string out_dir;
+  std::vector<OutputFileRecord> files;
+  Json manifest;
+};
+
 struct CompileReport {
   std::string out_dir;
   OutputFormat format = OutputFormat::kCheckpoint;
-  std::size_t merged_tensors = 0;
+  std::size_t merged_tensors = 0;  // per output
   std::size_t copied_tensors = 0;
   std::size_t copied_shards = 0;
-  std::vector<ModuleReport> modules;
-  std::vector<OutputFileRecord> files;
-  Json manifest;
+  std::vector<ModuleReport> modules;  // module name order
+  std::vector<VariantReport> outputs;  // one per lambda
   Json to_json() const;
 };
 

@@ -1,7 +1,9 @@
-// pwmerge/static_merge.h — static merges of a whole bank, module by module, in Core Space.
+// pwmerge/static_merge.h — static merges of a whole bank, module by module.
 //
-// For each module: load the factors of the experts that adapt it, build its Core Space, merge
-// the cores with the operator, and return dW = U_B M V_A^T as factors (lambda included).
+// Core Space (default): load the factors of the experts that adapt the module, build its Core
+// Space, merge the cores with the method and return dW = U_B M V_A^T as factors. Weight space:
+// form each expert's dense dW_t and merge those (TIES on sparse trimmed copies, so memory
+// scales with the kept entries). lambda is not applied here: the compiler applies each value.
 //
 // Contract
 //  * The returned provider is thread-safe (reads the bank only) and deterministic.
@@ -17,15 +19,14 @@
 
 namespace pwmerge {
 
-using UpdateProvider = std::function<LowRankUpdate(const BankModule&)>;
+using UpdateProvider = std::function<ModuleUpdate(const BankModule&)>;
 
-UpdateProvider core_space_update(const ExpertBank& bank, const MergeOptions& options);
+UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& options);
 
-// The dense weight-space reference: lambda-scaled sum_t c_t B_t A_t computed directly. Used by
-// tests and benchmarks to check Core Space against the definition.
+// The dense weight-space reference of a linear merge, sum_t c_t B_t A_t computed directly.
 Eigen::MatrixXd weight_space_update(const ExpertBank& bank, const BankModule& module, const MergeOptions& options);
 
-// What the manifest records about a static merge.
+// What the manifest records about a static merge (lambda is recorded per output).
 Json static_merge_record(const ExpertBank& bank, const MergeOptions& options);
 
 }  // namespace pwmerge
