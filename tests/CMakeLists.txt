@@ -28,6 +28,8 @@ endif()
 if(_merge_tests)
   pwmerge_add_test(merge_tests ${_merge_tests} merge/bank_fixture.cpp)
   target_link_libraries(merge_tests PRIVATE pwmerge::merge)
+  # Private units (sparse TIES) are tested directly.
+  target_include_directories(merge_tests PRIVATE ${PROJECT_SOURCE_DIR}/libmerge/src)
 endif()
 if(_cli_tests)
   pwmerge_add_test(cli_tests ${_cli_tests} merge/bank_fixture.cpp)
