@@ -139,7 +139,7 @@ void encode_from_float(Dtype dtype, std::span<const float> values, std::span<std
   const std::size_t n = values.size();
   switch (dtype) {
     case Dtype::kF32:
-      std::memcpy(p, values.data(), n * 4);
+      if (n != 0) std::memcpy(p, values.data(), n * 4);  // empty spans may hold nullptr
       break;
     case Dtype::kF64:
       for (std::size_t i = 0; i < n; ++i) store<double>(p + 8 * i, values[i]);

@@ -1,9 +1,11 @@
 #include <pwmerge/formats/peft.h>
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/limits.h>
 #include <pwmerge/formats/mapped_file.h>
 
 #include <algorithm>
+#include <charconv>
 #include <cmath>
 #include <filesystem>
 #include <map>
@@ -18,6 +20,18 @@ namespace {
 }
 
 std::regex compile_regex(const std::string& pattern, const std::string& source, const std::string& field) {
+  if (pattern.size() > limits::kMaxRegexBytes)
+    config_error(source, field, "holds a regular expression of " + std::to_string(pattern.size()) +
+                                    " bytes, more than the limit of " + std::to_string(limits::kMaxRegexBytes));
+  std::size_t depth = 0, max_depth = 0;
+  for (std::size_t i = 0; i < pattern.size(); ++i) {
+    if (pattern[i] == '\\') ++i;
+    else if (pattern[i] == '(') max_depth = std::max(max_depth, ++depth);
+    else if (pattern[i] == ')' && depth > 0) --depth;
+  }
+  if (max_depth > limits::kMaxRegexNesting)
+    config_error(source, field, "holds a regular expression nesting " + std::to_string(max_depth) +
+                                    " groups deep, more than the limit of " + std::to_string(limits::kMaxRegexNesting));
   try {
     return std::regex(pattern, std::regex::ECMAScript);
   } catch (const std::regex_error& e) {
@@ -64,9 +78,13 @@ std::optional<std::int64_t> layer_index(std::string_view module, const std::vect
   auto try_pattern = [&](const std::string& re_text) -> std::optional<std::int64_t> {
     const std::regex re(re_text);
     // PEFT uses re.match (anchored at the start, not at the end).
-    if (std::regex_search(module.begin(), module.end(), m, re, std::regex_constants::match_continuous))
-      return std::stoll(m[1].str());
-    return std::nullopt;
+    if (!std::regex_search(module.begin(), module.end(), m, re, std::regex_constants::match_continuous)) return std::nullopt;
+    // A digit run too long for int64 is not a layer index PEFT could have written.
+    std::int64_t index = 0;
+    const std::string digits = m[1].str();
+    const auto r = std::from_chars(digits.data(), digits.data() + digits.size(), index);
+    if (r.ec != std::errc()) return std::nullopt;
+    return index;
   };
   if (patterns.empty()) return try_pattern(R"(.*\.[^.]*\.(\d+)\.)");
   for (const auto& p : patterns)
@@ -184,9 +202,16 @@ AdapterConfig parse_adapter_config_fields(const Json& config, const std::string&
   if (auto it = config.find("layers_pattern"); it != config.end() && !it->is_null()) {
     if (it->is_string()) {
       // PEFT treats an empty string like no pattern (the default layer regex).
-      if (!it->get_ref<const std::string&>().empty()) c.layers_pattern.push_back(it->get<std::string>());
+      if (!it->get_ref<const std::string&>().empty()) {
+        compile_regex(".*\\." + it->get<std::string>() + "\\.(\\d+)\\.", source, "layers_pattern");
+        c.layers_pattern.push_back(it->get<std::string>());
+      }
     } else if (it->is_array()) {
-      for (const auto& v : *it) c.layers_pattern.push_back(json_string(v, source, "layers_pattern[]"));
+      for (const auto& v : *it) {
+        const std::string& p = json_string(v, source, "layers_pattern[]");
+        compile_regex(".*\\." + p + "\\.(\\d+)\\.", source, "layers_pattern[]");
+        c.layers_pattern.push_back(p);
+      }
     } else {
       config_error(source, "layers_pattern", "must be a string or a list of strings, got " + it->dump());
     }
@@ -288,6 +313,11 @@ PeftAdapter PeftAdapter::open(const std::string& folder) {
     }
     std::string module;
     for (std::size_t i = 0; i < role_at; ++i) module += (i ? "." : "") + parts[i];
+    // std::regex matches recursively in the subject's length: bound what reaches it.
+    if (module.size() > limits::kMaxModuleNameBytes)
+      throw Error(ErrorCategory::kFormat, path, t.name.substr(0, 80) + "...", Error::kNoOffset,
+                  "module name of " + std::to_string(module.size()) + " bytes exceeds the limit of " +
+                      std::to_string(limits::kMaxModuleNameBytes));
     const std::string& role = parts[role_at];
     std::vector<std::string> rest(parts.begin() + static_cast<std::ptrdiff_t>(role_at) + 1, parts.end());
     std::string leaf = rest.empty() ? "" : rest.back();

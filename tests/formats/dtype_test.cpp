@@ -100,8 +100,9 @@ TEST(Dtype, EnumFollowsTheCratesAlignmentOrder) {
   // The reference writer orders tensors by this enum; it must list sizes non-decreasing.
   for (std::size_t i = 1; i < kAllDtypes.size(); ++i) {
     EXPECT_LT(static_cast<unsigned>(kAllDtypes[i - 1].dtype), static_cast<unsigned>(kAllDtypes[i].dtype));
-    if (kAllDtypes[i - 1].bits >= 8 && kAllDtypes[i].bits >= 8)
+    if (kAllDtypes[i - 1].bits >= 8 && kAllDtypes[i].bits >= 8) {
       EXPECT_LE(kAllDtypes[i - 1].bits, kAllDtypes[i].bits) << kAllDtypes[i].name;
+    }
   }
 }
 

@@ -461,3 +461,27 @@ TEST(PeftConfig, NotAnObject) {
 }
 
 }  // namespace pwmerge::test
+
+namespace pwmerge::test {
+namespace {
+
+TEST(PeftConfigHardening, BadLayersPatternIsAConfigError) {
+  const Json config = Json::parse(R"({"r": 2, "target_modules": ["q"], "layers_to_transform": [0], "layers_pattern": "("})");
+  try {
+    parse_adapter_config(config, "adapter_config.json");
+    FAIL() << "accepted an invalid layers_pattern";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.category(), ErrorCategory::kConfig);
+    EXPECT_NE(std::string(e.what()).find("layers_pattern"), std::string::npos) << e.what();
+  }
+}
+
+TEST(PeftConfigHardening, OverlongLayerIndexIsNotALayer) {
+  const AdapterConfig c = parse_adapter_config(
+      Json::parse(R"({"r": 2, "target_modules": ["q"], "layers_to_transform": [1]})"), "adapter_config.json");
+  EXPECT_FALSE(c.targets("model.layers.99999999999999999999999.attn.q"));  // no throw, no match
+  EXPECT_TRUE(c.targets("model.layers.1.attn.q"));
+}
+
+}  // namespace
+}  // namespace pwmerge::test

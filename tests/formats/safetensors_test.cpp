@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <map>
 #include <optional>
+#include <ostream>
 #include <string>
 #include <vector>
 
@@ -24,7 +25,7 @@ std::vector<std::byte> zeros(std::size_t n) { return std::vector<std::byte>(n, s
 
 std::vector<std::byte> bytes_from(const std::string& s) {
   std::vector<std::byte> out(s.size());
-  std::memcpy(out.data(), s.data(), s.size());
+  if (!s.empty()) std::memcpy(out.data(), s.data(), s.size());
   return out;
 }
 
@@ -205,7 +206,7 @@ TEST(SafetensorsWriterLayout, CompactHeaderBytesWithTwoDtypes) {
   TempDir dir;
   // Reference order puts the 64-bit tensor first even though its name sorts later.
   const std::vector<NamedTensor> tensors{
-      {"a", Dtype::kBF16, {1, 2}, bytes_from("\x80\x3F\x00\xC0")},
+      {"a", Dtype::kBF16, {1, 2}, bytes_from(std::string("\x80\x3F\x00\xC0", 4))},
       {"b", Dtype::kI64, {}, bytes_from(std::string("\x05\x00\x00\x00\x00\x00\x00\x00", 8))},
   };
   write_safetensors(dir / "two.safetensors", tensors);
@@ -214,7 +215,7 @@ TEST(SafetensorsWriterLayout, CompactHeaderBytesWithTwoDtypes) {
       R"("a":{"dtype":"BF16","shape":[1,2],"data_offsets":[8,12]}})";
   ASSERT_EQ(header.size(), 141u);
   const std::string expected = string_from(raw_image(144, header + "   ")) +
-                               std::string("\x05\x00\x00\x00\x00\x00\x00\x00", 8) + "\x80\x3F\x00\xC0";
+                               std::string("\x05\x00\x00\x00\x00\x00\x00\x00", 8) + std::string("\x80\x3F\x00\xC0", 4);
   EXPECT_EQ(string_from(read_file(dir / "two.safetensors")), expected);
 }
 
@@ -223,7 +224,7 @@ TEST(SafetensorsWriterLayout, HeaderIsPaddedWithSpacesToAMultipleOf8) {
   // Names of 1..16 characters move the JSON length through every residue mod 8.
   for (std::size_t len = 1; len <= 16; ++len) {
     const std::string name(len, 'n');
-    const std::string path = dir / ("p" + std::to_string(len) + ".safetensors");
+    const std::string path = dir / (std::to_string(len) + "-padded.safetensors");
     write_safetensors(path, {f32_tensor(name, {1}, {3.0f})});
     const auto bytes = read_file(path);
     const std::uint64_t n = header_length_of(bytes);
@@ -564,6 +565,9 @@ std::vector<CorruptCase> corrupt_cases() {
   };
 }
 
+// gtest prints a failing parameter with this instead of a byte dump.
+void PrintTo(const CorruptCase& c, std::ostream* os) { *os << c.name; }
+
 class SafetensorsCorrupt : public ::testing::TestWithParam<CorruptCase> {};
 
 void expect_rejected(const CorruptCase& c, const std::string& source, bool from_file) {
@@ -576,8 +580,9 @@ void expect_rejected(const CorruptCase& c, const std::string& source, bool from_
     EXPECT_EQ(e.category(), ErrorCategory::kFormat) << what;
     EXPECT_NE(what.find(source), std::string::npos) << "does not name the file: " << what;
     EXPECT_NE(what.find(c.expect), std::string::npos) << "expected \"" << c.expect << "\" in: " << what;
-    if (!c.tensor.empty())
+    if (!c.tensor.empty()) {
       EXPECT_NE(what.find("tensor '" + c.tensor + "'"), std::string::npos) << "does not name the tensor: " << what;
+    }
     EXPECT_EQ(what.find('\n'), std::string::npos) << "not one line: " << what;
   }
 }
@@ -593,8 +598,9 @@ TEST_P(SafetensorsCorrupt, IsRejectedInMemoryAndOnDisk) {
   EXPECT_THROW((void)parse_safetensors(c.image, "p"), Error);
 }
 
-INSTANTIATE_TEST_SUITE_P(Catalogue, SafetensorsCorrupt, ::testing::ValuesIn(corrupt_cases()),
-                         [](const ::testing::TestParamInfo<CorruptCase>& info) { return info.param.name; });
+// Numbered instances: CTest's gtest_discover_tests then names each one after PrintTo, e.g.
+// Catalogue/SafetensorsCorrupt.IsRejectedInMemoryAndOnDisk/EmptyFile.
+INSTANTIATE_TEST_SUITE_P(Catalogue, SafetensorsCorrupt, ::testing::ValuesIn(corrupt_cases()));
 
 }  // namespace
 }  // namespace pwmerge::test

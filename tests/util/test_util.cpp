@@ -33,7 +33,7 @@ std::vector<std::byte> safetensors_image(const std::string& header_json, const s
 
 NamedTensor f32_tensor(const std::string& name, const Shape& shape, const std::vector<float>& values) {
   NamedTensor t{name, Dtype::kF32, shape, std::vector<std::byte>(values.size() * 4)};
-  std::memcpy(t.bytes.data(), values.data(), t.bytes.size());
+  if (!values.empty()) std::memcpy(t.bytes.data(), values.data(), t.bytes.size());
   return t;
 }
 
@@ -69,7 +69,7 @@ std::vector<std::byte> read_file(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   std::vector<char> raw((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
   std::vector<std::byte> out(raw.size());
-  std::memcpy(out.data(), raw.data(), raw.size());
+  if (!raw.empty()) std::memcpy(out.data(), raw.data(), raw.size());
   return out;
 }
 
