@@ -14,31 +14,6 @@
 
 namespace pwmerge::cli {
 
-double parse_number(const std::string& text, const std::string& flag) {
-  std::size_t used = 0;
-  double value = 0;
-  try {
-    value = std::stod(text, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used == 0 || used != text.size() || !std::isfinite(value))
-    throw UsageError(flag + ": '" + text + "' is not a finite number");
-  return value;
-}
-
-std::vector<double> parse_number_list(const std::string& text, const std::string& flag) {
-  std::vector<double> out;
-  std::size_t start = 0;
-  while (start <= text.size()) {
-    const std::size_t comma = text.find(',', start);
-    out.push_back(parse_number(text.substr(start, comma == std::string::npos ? std::string::npos : comma - start), flag));
-    if (comma == std::string::npos) break;
-    start = comma + 1;
-  }
-  return out;
-}
-
 std::vector<std::string> expert_folders(const std::vector<std::string>& experts, const std::string& experts_dir) {
   if (!experts.empty() && !experts_dir.empty()) throw UsageError("--expert and --experts-dir exclude each other");
   if (experts.empty() && experts_dir.empty()) throw UsageError("give the experts with --expert DIR (repeated) or --experts-dir DIR");

@@ -21,9 +21,6 @@ struct UsageError : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// "1,2.5,3" -> {1, 2.5, 3}; strict: every item a finite number. `flag` names the option.
-std::vector<double> parse_number_list(const std::string& text, const std::string& flag);
-double parse_number(const std::string& text, const std::string& flag);
 
 // Expert folders from --expert (repeated) or --experts-dir.
 std::vector<std::string> expert_folders(const std::vector<std::string>& experts, const std::string& experts_dir);

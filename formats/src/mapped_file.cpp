@@ -21,6 +21,16 @@ struct Fd {
 
 std::string errno_text() { return std::strerror(errno); }
 
+// Opens `path` read-only and checks that it is a regular file; returns its size.
+std::size_t open_regular_file(const std::string& path, Fd& file) {
+  file.fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (file.fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open for reading: " + errno_text());
+  struct stat st {};
+  if (::fstat(file.fd, &st) != 0) throw_error(ErrorCategory::kIo, path, "cannot stat: " + errno_text());
+  if (!S_ISREG(st.st_mode)) throw_error(ErrorCategory::kIo, path, "is not a regular file");
+  return static_cast<std::size_t>(st.st_size);
+}
+
 }  // namespace
 
 MappedFile::MappedFile(std::string path, const std::byte* data, std::size_t size)
@@ -32,12 +42,7 @@ MappedFile::~MappedFile() {
 
 std::shared_ptr<const MappedFile> MappedFile::open(const std::string& path) {
   Fd file;
-  file.fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (file.fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open for reading: " + errno_text());
-  struct stat st {};
-  if (::fstat(file.fd, &st) != 0) throw_error(ErrorCategory::kIo, path, "cannot stat: " + errno_text());
-  if (!S_ISREG(st.st_mode)) throw_error(ErrorCategory::kIo, path, "is not a regular file");
-  const auto size = static_cast<std::size_t>(st.st_size);
+  const std::size_t size = open_regular_file(path, file);
   const std::byte* data = nullptr;
   if (size > 0) {
     void* p = ::mmap(nullptr, size, PROT_READ, MAP_PRIVATE, file.fd, 0);
@@ -65,16 +70,12 @@ void MappedFile::release(std::size_t offset, std::size_t length) const {
 
 std::string read_small_file(const std::string& path, std::size_t max_bytes) {
   Fd file;
-  file.fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (file.fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open for reading: " + errno_text());
-  struct stat st {};
-  if (::fstat(file.fd, &st) != 0) throw_error(ErrorCategory::kIo, path, "cannot stat: " + errno_text());
-  if (!S_ISREG(st.st_mode)) throw_error(ErrorCategory::kIo, path, "is not a regular file");
-  if (static_cast<std::uint64_t>(st.st_size) > max_bytes)
+  const std::size_t size = open_regular_file(path, file);
+  if (size > max_bytes)
     throw_error(ErrorCategory::kFormat, path,
-                "file is " + std::to_string(st.st_size) + " bytes, more than the limit of " +
+                "file is " + std::to_string(size) + " bytes, more than the limit of " +
                     std::to_string(max_bytes));
-  std::string text(static_cast<std::size_t>(st.st_size), '\0');
+  std::string text(size, '\0');
   std::size_t done = 0;
   while (done < text.size()) {
     const ssize_t n = ::read(file.fd, text.data() + done, text.size() - done);

@@ -139,12 +139,16 @@ Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double d
         ++nonzero;
       }
     }
-  if (stats) {
-    stats->kept_fraction_per_expert = static_cast<double>(keep) / static_cast<double>(numel);
-    stats->sign_conflict_fraction = touched ? static_cast<double>(conflicts) / static_cast<double>(touched) : 0.0;
-    stats->output_nonzero_fraction = static_cast<double>(nonzero) / static_cast<double>(numel);
-  }
+  if (stats) *stats = TiesStats::from_counts(keep, numel, touched, conflicts, nonzero);
   return merged;
+}
+
+TiesStats TiesStats::from_counts(std::int64_t kept, std::int64_t numel, std::int64_t touched, std::int64_t conflicts, std::int64_t nonzero) {
+  TiesStats s;
+  s.kept_fraction_per_expert = static_cast<double>(kept) / static_cast<double>(numel);
+  s.sign_conflict_fraction = touched ? static_cast<double>(conflicts) / static_cast<double>(touched) : 0.0;
+  s.output_nonzero_fraction = static_cast<double>(nonzero) / static_cast<double>(numel);
+  return s;
 }
 
 Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats) {

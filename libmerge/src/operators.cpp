@@ -115,17 +115,23 @@ std::vector<double> parse_lambda_list(const std::string& text, const std::string
     }
     return out;
   }
-  std::size_t start = 0;
-  for (;;) {
-    const auto comma = text.find(',', start);
-    const double v = parse_double(text.substr(start, comma == std::string::npos ? std::string::npos : comma - start), flag);
+  for (const double v : parse_number_list(text, flag)) {
     if (std::find(out.begin(), out.end(), v) != out.end())
       throw_error(ErrorCategory::kUsage, "", flag + ": value " + number_text(v) + " is listed twice");
     out.push_back(v);
-    if (comma == std::string::npos) break;
-    start = comma + 1;
   }
   return out;
+}
+
+std::vector<double> parse_number_list(const std::string& text, const std::string& flag) {
+  std::vector<double> out;
+  std::size_t start = 0;
+  for (;;) {
+    const auto comma = text.find(',', start);
+    out.push_back(parse_double(text.substr(start, comma == std::string::npos ? std::string::npos : comma - start), flag));
+    if (comma == std::string::npos) return out;
+    start = comma + 1;
+  }
 }
 
 std::string lambda_folder_name(double lambda) { return "lambda-" + number_text(lambda); }

@@ -81,11 +81,7 @@ Eigen::MatrixXd sparse_ties_merge(const std::vector<ExpertFactors>& experts, dou
         ++nonzero;
       }
     }
-  if (stats) {
-    stats->kept_fraction_per_expert = static_cast<double>(keep) / static_cast<double>(numel);
-    stats->sign_conflict_fraction = touched ? static_cast<double>(conflicts) / static_cast<double>(touched) : 0.0;
-    stats->output_nonzero_fraction = static_cast<double>(nonzero) / static_cast<double>(numel);
-  }
+  if (stats) *stats = TiesStats::from_counts(keep, numel, touched, conflicts, nonzero);
   return merged;
 }
 

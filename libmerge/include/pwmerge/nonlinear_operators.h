@@ -39,6 +39,8 @@ struct TiesStats {
   double sign_conflict_fraction = 0;    // entries with kept values of both signs / entries with any kept value
   double output_nonzero_fraction = 0;   // nonzero merged entries / numel
   Json to_json() const;
+  // From the counts every TIES implementation tallies.
+  static TiesStats from_counts(std::int64_t kept, std::int64_t numel, std::int64_t touched, std::int64_t conflicts, std::int64_t nonzero);
 };
 
 struct SpectrumStats {

@@ -57,7 +57,9 @@ std::vector<double> expert_coefficients(const MergeOptions& options, std::size_t
 // sum_t c_t M_t over the given cores, where coefficient_of[i] is the coefficient of cores[i].
 Eigen::MatrixXd linear_merge(const std::vector<Eigen::MatrixXd>& cores, const std::vector<double>& coefficient_of);
 
-// "0.1,0.5,0.8" or "START:STOP:STEP" (inclusive of STOP up to rounding) -> values; throws
+// "1,2.5,3" -> {1, 2.5, 3}: every item a finite number; throws kUsage naming `flag`.
+std::vector<double> parse_number_list(const std::string& text, const std::string& flag);
+// "0.1,0.5,0.8" (no repeats) or "START:STOP:STEP" (inclusive of STOP up to rounding) -> values; throws
 // kUsage naming `flag` on anything else.
 std::vector<double> parse_lambda_list(const std::string& text, const std::string& flag);
 // The folder name of one value in a sweep: "lambda-0.8" (shortest round-trip decimal).
