@@ -26,6 +26,14 @@ find_package(CLI11 REQUIRED CONFIG)
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 find_package(Threads REQUIRED)
 find_package(SuiteSparse REQUIRED)
+# OpenBLAS picks its GEMM kernels for the CPU at run time, so a generic build still folds
+# updates at the speed of the machine (Eigen's own kernels are fixed at compile time).
+find_package(OpenBLAS CONFIG REQUIRED)
+if(NOT TARGET PWMERGE::OpenBLAS)
+  add_library(PWMERGE::OpenBLAS INTERFACE IMPORTED)
+  target_include_directories(PWMERGE::OpenBLAS INTERFACE ${OpenBLAS_INCLUDE_DIRS})
+  target_link_libraries(PWMERGE::OpenBLAS INTERFACE ${OpenBLAS_LIBRARIES})
+endif()
 find_package(LCM REQUIRED)
 
 include(PwmergeWarnings)

@@ -1,1 +1,10 @@
-# placeholder
+# bench/: micro-benchmarks of the merge kernels (Google Benchmark) and an end-to-end script
+# (run_e2e.sh). Benchmarks are not tests: nothing here is registered with CTest.
+find_package(benchmark CONFIG)
+if(NOT benchmark_FOUND)
+  message(STATUS "pwmerge: Google Benchmark not found (Debian: libbenchmark-dev); skipping pwmerge_bench")
+  return()
+endif()
+
+add_executable(pwmerge_bench micro_bench.cpp)
+target_link_libraries(pwmerge_bench PRIVATE pwmerge::merge benchmark::benchmark pwmerge_flags)

@@ -6,6 +6,7 @@
 #include <pwmerge/static_merge.h>
 
 #include <cstdio>
+#include <filesystem>
 #include <optional>
 
 namespace pwmerge::cli {
@@ -54,6 +55,10 @@ int run_static(const StaticArgs& args) {
   std::string error;
   if (!compile_options.is_valid(!args.base.empty(), &error)) throw UsageError(error);
 
+  // Refuse an existing destination before any expensive work (the compiler checks again).
+  std::error_code ec;
+  if (!args.force && std::filesystem::exists(std::filesystem::symlink_status(args.out, ec)))
+    throw UsageError("--out " + args.out + " exists; pass --force to replace it");
   const auto folders = expert_folders(args.experts, args.experts_dir);
   if (!merge.is_valid(folders.size(), &error)) throw UsageError(error);
 
@@ -85,6 +90,8 @@ int run_static(const StaticArgs& args) {
   request.update = static_merge_update(bank, merge);
   request.lambdas = merge.lambdas;
   request.merge_record = static_merge_record(bank, merge);
+  Json parameters = request.merge_record;
+  parameters["lambda"] = merge.lambdas.size() == 1 ? Json(merge.lambdas.front()) : Json(merge.lambdas);
   log_line("merging " + std::to_string(bank.modules().size()) + " modules of " + std::to_string(bank.size()) + " experts with " +
            args.method + " into " + args.out);
   CompileReport report;
@@ -103,7 +110,7 @@ int run_static(const StaticArgs& args) {
     Json out = {{"command", "static"},
                 {"inputs", {{"base", args.base.empty() ? Json(nullptr) : Json(args.base)}, {"experts", experts}}},
                 {"method", args.method},
-                {"parameters", request.merge_record},
+                {"parameters", parameters},
                 {"outputs", report.to_json()},
                 {"timings", {{"load_s", load_s}, {"compile_s", use.wall_s - load_s}, {"total_s", use.wall_s}, {"cpu_s", use.cpu_s}}},
                 {"peak_rss_bytes", use.peak_rss_bytes}};

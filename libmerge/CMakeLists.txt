@@ -11,6 +11,7 @@ add_library(pwmerge_merge
   src/static_merge.cpp
   src/interface.cpp
   src/compiler.cpp
+  src/gemm.cpp
   src/verify.cpp
   src/synth.cpp)
 add_library(pwmerge::merge ALIAS pwmerge_merge)
@@ -19,6 +20,6 @@ target_include_directories(pwmerge_merge PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
 target_link_libraries(pwmerge_merge
   PUBLIC pwmerge::formats Eigen3::Eigen
-  PRIVATE pwmerge_flags Threads::Threads SuiteSparse::CXSparse)
+  PRIVATE pwmerge_flags Threads::Threads SuiteSparse::CXSparse PWMERGE::OpenBLAS)
 target_compile_features(pwmerge_merge PUBLIC cxx_std_20)
 target_compile_definitions(pwmerge_merge PUBLIC EIGEN_MPL2_ONLY)

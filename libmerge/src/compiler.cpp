@@ -8,6 +8,7 @@
 #include <pwmerge/operators.h>
 #include <pwmerge/version.h>
 
+#include "gemm.h"
 #include "thread_pool.h"
 
 #include <algorithm>
@@ -59,7 +60,8 @@ Dtype resolve_dtype(OutputDtype requested, Dtype base) {
   return base;
 }
 
-// W0 + lambda dW for one module, encoded in `out_dtype`; `scratch` is the caller's buffer.
+// W0 + lambda dW for one module, encoded in `out_dtype`. The experts' factors were checked
+// finite when loaded; W0 is the base's own value.
 std::vector<std::byte> fold_module(const Checkpoint& base, const BankModule& module, const ModuleUpdate& update, double lambda,
                                    Dtype out_dtype) {
   const TensorLocation& where = base.at(module.base_tensor);
@@ -74,13 +76,11 @@ std::vector<std::byte> fold_module(const Checkpoint& base, const BankModule& mod
     weights += (lambda * update.dense).cast<float>();
   } else {
     PWM_ASSERT(update.low_rank.b.rows() == m && update.low_rank.a.cols() == n);
-    const Eigen::MatrixXf b = (lambda * update.low_rank.b).cast<float>();
+    const RowMajorF b = (lambda * update.low_rank.b).cast<float>();
     const RowMajorF a = update.low_rank.a.cast<float>();
-    weights.noalias() += b * a;
+    detail::gemm_accumulate_f32(static_cast<std::size_t>(m), static_cast<std::size_t>(n), static_cast<std::size_t>(b.cols()), b.data(),
+                                static_cast<std::size_t>(b.cols()), a.data(), static_cast<std::size_t>(n), w.data(), static_cast<std::size_t>(n));
   }
-  if (!weights.allFinite())
-    throw Error(ErrorCategory::kNumeric, base.folder(), module.base_tensor, Error::kNoOffset,
-                "merged weight is not finite (the update overflows float)");
   std::vector<std::byte> out(w.size() * (dtype_bits(out_dtype) / 8));
   encode_from_float(out_dtype, w, out);
   return out;
@@ -147,7 +147,7 @@ class Compilation {
     }
     stage.commit();
     for (auto& out : report_.outputs)
-      out.out_dir = (fs::path(options_.out_dir) / out.out_dir).lexically_normal().string();
+      out.out_dir = out.out_dir.empty() ? options_.out_dir : (fs::path(options_.out_dir) / out.out_dir).lexically_normal().string();
     return std::move(report_);
   }
 

@@ -24,13 +24,15 @@ Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack) {
   const Eigen::Index m = stack.rows(), r = stack.cols();
   Eigen::MatrixXd basis;
   if (m > r) {
-    // stack = Q R, SVD(R) = U S V^T  =>  left singular vectors of stack are Q U.
+    // stack = Q R, SVD(R) = U S V^T  =>  left singular vectors of stack are Q U. The thin Q is
+    // formed once (blocked Householder), then one m x r x r product.
     Eigen::HouseholderQR<Eigen::MatrixXd> qr(stack);
     const Eigen::MatrixXd rfac = qr.matrixQR().topRows(r).triangularView<Eigen::Upper>();
-    Eigen::JacobiSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
-    basis = qr.householderQ() * (Eigen::MatrixXd(m, r) << svd.matrixU(), Eigen::MatrixXd::Zero(m - r, r)).finished();
+    Eigen::BDCSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
+    const Eigen::MatrixXd thin_q = qr.householderQ() * Eigen::MatrixXd::Identity(m, r);
+    basis = thin_q * svd.matrixU();
   } else {
-    Eigen::JacobiSVD<Eigen::MatrixXd> svd(stack, Eigen::ComputeFullU);
+    Eigen::BDCSVD<Eigen::MatrixXd> svd(stack, Eigen::ComputeThinU);
     basis = svd.matrixU();  // m x m, p = min(m, R) = m
   }
   apply_sign_convention(basis);
@@ -75,20 +77,10 @@ LowRankUpdate truncate_update(const LowRankUpdate& update, Eigen::Index rank, Tr
   const Eigen::MatrixXd qb = orthonormal_column_basis(update.b);
   const Eigen::MatrixXd qa = orthonormal_column_basis(update.a.transpose());
   const Eigen::MatrixXd core = (qb.transpose() * update.b) * (update.a * qa);
-  Eigen::JacobiSVD<Eigen::MatrixXd> svd(core, Eigen::ComputeThinU | Eigen::ComputeThinV);
-  const Eigen::VectorXd& s = svd.singularValues();
+  const ThinSvd svd = thin_svd(core);
+  const Eigen::VectorXd& s = svd.s;
   const Eigen::Index keep = std::min<Eigen::Index>(rank, s.size());
-  Eigen::MatrixXd u = svd.matrixU().leftCols(keep), v = svd.matrixV().leftCols(keep);
-  // Deterministic signs for the kept singular pairs: fix u's convention and mirror it on v.
-  for (Eigen::Index j = 0; j < keep; ++j) {
-    Eigen::Index best = 0;
-    for (Eigen::Index i = 1; i < u.rows(); ++i)
-      if (std::abs(u(i, j)) > std::abs(u(best, j))) best = i;
-    if (u(best, j) < 0) {
-      u.col(j) = -u.col(j);
-      v.col(j) = -v.col(j);
-    }
-  }
+  const Eigen::MatrixXd u = svd.u.leftCols(keep), v = svd.v.leftCols(keep);
   if (report) {
     const double total = s.squaredNorm();
     report->kept = keep;

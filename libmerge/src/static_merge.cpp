@@ -51,13 +51,10 @@ UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& o
       coefficient_of.push_back(coefficients[entry.expert]);
     }
     ModuleUpdate out;
-    if (options.space == MergeSpace::kCore) {
-      const CoreSpace space = build_core_space(factors);
-      out.low_rank = space.reconstruct_factors(apply_method(options, space.cores, coefficient_of, &out.diagnostics));
-      return out;
-    }
     if (is_linear(options.method)) {
-      // Linear weight-space merges are exactly the concatenated, scaled factors.
+      // A linear merge in Core Space, U_B (sum_t c_t M_t) V_A^T, is exactly sum_t c_t B_t A_t:
+      // the concatenated, scaled factors. Writing them directly skips two SVDs per module and
+      // gives one rank-R product to fold — the same update, in either space.
       Eigen::Index total = 0;
       for (const auto& f : factors) total += f.b.cols();
       out.low_rank.b.resize(static_cast<Eigen::Index>(module.rows), total);
@@ -68,6 +65,11 @@ UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& o
         out.low_rank.a.middleRows(at, factors[i].a.rows()) = factors[i].a;
         at += factors[i].b.cols();
       }
+      return out;
+    }
+    if (options.space == MergeSpace::kCore) {
+      const CoreSpace space = build_core_space(factors);
+      out.low_rank = space.reconstruct_factors(apply_method(options, space.cores, coefficient_of, &out.diagnostics));
       return out;
     }
     if (options.method == MergeMethod::kTIES) {

@@ -56,6 +56,7 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
   const fs::path manifest_path = fs::path(merged_folder) / kManifestName;
   std::error_code ec;
   if (!fs::is_directory(merged_folder, ec)) throw_error(ErrorCategory::kIo, merged_folder, "is not a folder");
+  if (!fs::is_directory(base_folder, ec)) throw_error(ErrorCategory::kIo, base_folder, "is not a checkpoint folder");
   if (!fs::exists(manifest_path, ec)) {
     report.problems.push_back("no " + std::string(kManifestName) + " in " + merged_folder + "; it was not written by pwmerge");
     return report;

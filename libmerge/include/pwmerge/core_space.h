@@ -10,7 +10,7 @@
 //
 // Contract
 //  * All arithmetic is in double precision. The thin SVDs run as a Householder QR of the tall
-//    stack followed by a Jacobi SVD of the small triangular factor (the SVD of B is Q times the
+//    stack followed by an SVD of the small triangular factor (the SVD of B is Q times the
 //    SVD of R), which is the cheap and accurate route for R << m, n.
 //  * Sign convention: each basis vector (column of U_B and of V_A) is flipped so that its entry
 //    of largest magnitude is positive (lowest index on ties). With it, basis-dependent merges

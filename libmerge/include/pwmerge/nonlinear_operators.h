@@ -70,7 +70,7 @@ struct ThinSvd {
   Eigen::VectorXd s;  // q, descending
   Eigen::MatrixXd v;  // n x q
 };
-// Deterministic thin SVD in double: Jacobi for small matrices, divide and conquer for large;
+// Deterministic thin SVD in double (divide and conquer, single-threaded);
 // each left singular vector's largest-magnitude entry made positive (v flipped with it).
 ThinSvd thin_svd(const Eigen::MatrixXd& x);
 

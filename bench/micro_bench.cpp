@@ -1,0 +1,149 @@
+// Micro-benchmarks of the per-module kernels of `pwmerge static`, at GR00T N1.5 shapes with
+// 18 rank-8 experts (the paper's bank). Factors are random and generated outside the timed
+// loops; every kernel runs single-threaded, as one compiler worker runs it.
+//
+//   pwmerge_bench                                   all benchmarks
+//   pwmerge_bench --benchmark_filter=CoreSpace      one family
+#include <pwmerge/core_space.h>
+#include <pwmerge/formats/dtype.h>
+#include <pwmerge/low_rank.h>
+#include <pwmerge/operators.h>
+
+#include <benchmark/benchmark.h>
+
+#include <Eigen/Dense>
+
+#include <cstdint>
+#include <vector>
+
+namespace {
+
+constexpr int kExperts = 18;
+constexpr int kRank = 8;
+
+// Deterministic uniform [-1, 1) matrix (xorshift), so runs are comparable.
+Eigen::MatrixXd random_matrix(Eigen::Index rows, Eigen::Index cols, std::uint64_t seed) {
+  Eigen::MatrixXd m(rows, cols);
+  std::uint64_t s = seed * 0x9E3779B97F4A7C15ull + 1;
+  for (Eigen::Index i = 0; i < m.size(); ++i) {
+    s ^= s << 13;
+    s ^= s >> 7;
+    s ^= s << 17;
+    m.data()[i] = static_cast<double>(s >> 11) / 9007199254740992.0 * 2.0 - 1.0;
+  }
+  return m;
+}
+
+std::vector<pwmerge::ExpertFactors> make_bank(Eigen::Index m, Eigen::Index n) {
+  std::vector<pwmerge::ExpertFactors> experts;
+  for (int t = 0; t < kExperts; ++t)
+    experts.push_back({0.01 * random_matrix(m, kRank, 2 * t + 1), 0.01 * random_matrix(kRank, n, 2 * t + 2)});
+  return experts;
+}
+
+void shape_args(benchmark::internal::Benchmark* b) {
+  b->ArgNames({"m", "n"});
+  for (auto [m, n] : {std::pair{1536, 1536}, {1536, 2048}, {6144, 1536}, {2048, 8192}}) b->Args({m, n});
+  b->Unit(benchmark::kMillisecond);
+}
+
+// What one worker does per module for WA before the fold: Core Space of the 18 experts,
+// linear merge of the cores, merged factors B' = U_B M, A' = V_A^T.
+void BM_CoreSpaceLinearMerge(benchmark::State& state) {
+  const auto experts = make_bank(state.range(0), state.range(1));
+  const std::vector<double> c(kExperts, 1.0 / kExperts);
+  for (auto _ : state) {
+    const pwmerge::CoreSpace space = pwmerge::build_core_space(experts);
+    const Eigen::MatrixXd merged = pwmerge::linear_merge(space.cores, c);
+    pwmerge::LowRankUpdate update = space.reconstruct_factors(merged);
+    benchmark::DoNotOptimize(update.b.data());
+    benchmark::DoNotOptimize(update.a.data());
+  }
+}
+BENCHMARK(BM_CoreSpaceLinearMerge)->Apply(shape_args);
+
+// The two parts separately.
+void BM_BuildCoreSpace(benchmark::State& state) {
+  const auto experts = make_bank(state.range(0), state.range(1));
+  for (auto _ : state) {
+    pwmerge::CoreSpace space = pwmerge::build_core_space(experts);
+    benchmark::DoNotOptimize(space.cores.data());
+  }
+}
+BENCHMARK(BM_BuildCoreSpace)->Apply(shape_args);
+
+void BM_LinearMergeOfCores(benchmark::State& state) {
+  const auto experts = make_bank(state.range(0), state.range(1));
+  const pwmerge::CoreSpace space = pwmerge::build_core_space(experts);
+  const std::vector<double> c(kExperts, 1.0 / kExperts);
+  for (auto _ : state) {
+    Eigen::MatrixXd merged = pwmerge::linear_merge(space.cores, c);
+    benchmark::DoNotOptimize(merged.data());
+  }
+}
+BENCHMARK(BM_LinearMergeOfCores)->Apply(shape_args);
+
+// For comparison: the dense weight-space mean sum_t c_t B_t A_t (what densifying tools do).
+void BM_DenseWeightSpaceMean(benchmark::State& state) {
+  const auto experts = make_bank(state.range(0), state.range(1));
+  for (auto _ : state) {
+    Eigen::MatrixXd sum = Eigen::MatrixXd::Zero(state.range(0), state.range(1));
+    for (const auto& e : experts) sum.noalias() += (1.0 / kExperts) * (e.b * e.a);
+    benchmark::DoNotOptimize(sum.data());
+  }
+}
+BENCHMARK(BM_DenseWeightSpaceMean)->Apply(shape_args);
+
+// --out-rank: best rank-k approximation of a merged rank-144 update.
+void BM_TruncateUpdate(benchmark::State& state) {
+  const auto experts = make_bank(state.range(0), state.range(1));
+  const pwmerge::CoreSpace space = pwmerge::build_core_space(experts);
+  const pwmerge::LowRankUpdate update = space.reconstruct_factors(pwmerge::linear_merge(space.cores, std::vector<double>(kExperts, 1.0)));
+  for (auto _ : state) {
+    pwmerge::TruncationReport report;
+    pwmerge::LowRankUpdate t = pwmerge::truncate_update(update, 16, &report);
+    benchmark::DoNotOptimize(t.b.data());
+  }
+}
+BENCHMARK(BM_TruncateUpdate)->Apply(shape_args);
+
+// The fold of one 6144 x 1536 module as the compiler does it: float W0 (row-major) += B A with
+// B (m x k) and A (k x n) cast to float. k = 144 (18 experts x rank 8) and k = 8.
+void BM_Fold(benchmark::State& state) {
+  using RowMajorF = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  const Eigen::Index m = 6144, n = 1536, k = state.range(0);
+  RowMajorF w = random_matrix(m, n, 7).cast<float>();
+  const Eigen::MatrixXd b = 0.01 * random_matrix(m, k, 8);
+  const Eigen::MatrixXd a = 0.01 * random_matrix(k, n, 9);
+  for (auto _ : state) {
+    const Eigen::MatrixXf bf = b.cast<float>();
+    const RowMajorF af = a.cast<float>();
+    w.noalias() += bf * af;
+    benchmark::DoNotOptimize(w.data());
+    benchmark::ClobberMemory();
+  }
+  state.counters["GFLOP/s"] = benchmark::Counter(2.0 * static_cast<double>(m * n * k), benchmark::Counter::kIsIterationInvariantRate,
+                                                 benchmark::Counter::kIs1000);
+}
+BENCHMARK(BM_Fold)->ArgName("k")->Arg(144)->Arg(8)->Unit(benchmark::kMillisecond);
+
+// bf16 decode + encode of one 6144 x 1536 module (what the fold costs around the GEMM).
+void BM_Bf16DecodeEncode(benchmark::State& state) {
+  const std::size_t count = 6144u * 1536u;
+  std::vector<float> values(count);
+  const Eigen::MatrixXd r = random_matrix(static_cast<Eigen::Index>(count), 1, 10);
+  for (std::size_t i = 0; i < count; ++i) values[i] = static_cast<float>(r(static_cast<Eigen::Index>(i), 0));
+  std::vector<std::byte> bytes(count * 2);
+  pwmerge::encode_from_float(pwmerge::Dtype::kBF16, values, bytes);
+  for (auto _ : state) {
+    pwmerge::decode_to_float(pwmerge::Dtype::kBF16, bytes, values);
+    pwmerge::encode_from_float(pwmerge::Dtype::kBF16, values, bytes);
+    benchmark::DoNotOptimize(bytes.data());
+  }
+  state.SetBytesProcessed(static_cast<std::int64_t>(state.iterations()) * static_cast<std::int64_t>(count) * 2);
+}
+BENCHMARK(BM_Bf16DecodeEncode)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+
+BENCHMARK_MAIN();

@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# End-to-end benchmark of pwmerge on the full-size GR00T-N1.5-named bank (18 rank-8 experts,
+# all-linear layout, bf16 base): synthesis, `static --method wa` to a checkpoint and to an
+# adapter, `verify`, and a plain copy of the base as the floor the checkpoint compile is
+# measured against. Prints a markdown table of wall time, CPU time (user+sys) and peak RSS.
+#
+#   bench/run_e2e.sh [WORK_DIR]        (default /tmp/pwmerge-bench; needs about 4 GB free)
+#
+# Environment: PWMERGE=path/to/pwmerge (default: build/cli/pwmerge next to this script's
+# repository), THREADS=N (passed as --threads; default: all cores), KEEP=1 keeps WORK_DIR.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+work="${1:-/tmp/pwmerge-bench}"
+pwmerge="${PWMERGE:-$here/../build/cli/pwmerge}"
+threads="${THREADS:-0}"
+
+[[ -x "$pwmerge" ]] || { echo "run_e2e.sh: no pwmerge binary at $pwmerge (build first or set PWMERGE)" >&2; exit 2; }
+[[ -x /usr/bin/time ]] || { echo "run_e2e.sh: /usr/bin/time is missing (Debian package 'time')" >&2; exit 2; }
+if [[ -e "$work" ]]; then
+  echo "run_e2e.sh: $work exists; remove it or pass another folder" >&2
+  exit 2
+fi
+mkdir -p "$work"
+avail_kb=$(df -Pk "$work" | awk 'NR==2 {print $4}')
+if (( avail_kb < 4 * 1024 * 1024 )); then
+  echo "run_e2e.sh: only $((avail_kb / 1024)) MB free under $work; the run needs about 4 GB" >&2
+  rmdir "$work"
+  exit 2
+fi
+cleanup() { if [[ "${KEEP:-0}" != 1 ]]; then rm -rf "$work"; fi; }
+trap cleanup EXIT
+
+rows=()
+# measure NAME COMMAND...: runs COMMAND under /usr/bin/time -v, stdout to $work/NAME.out.
+measure() {
+  local name="$1"; shift
+  local log="$work/$name.time"
+  if ! /usr/bin/time -v -o "$log" "$@" >"$work/$name.out" 2>"$work/$name.err"; then
+    echo "run_e2e.sh: '$name' failed:" >&2
+    cat "$work/$name.err" >&2
+    exit 1
+  fi
+  local wall user sys rss
+  wall=$(awk -F': ' '/Elapsed \(wall clock\)/ {n = split($2, p, ":"); s = 0; for (i = 1; i <= n; i++) s = s * 60 + p[i]; printf "%.2f", s}' "$log")
+  user=$(awk -F': ' '/User time/ {print $2}' "$log")
+  sys=$(awk -F': ' '/System time/ {print $2}' "$log")
+  rss=$(awk -F': ' '/Maximum resident set size/ {printf "%.0f", $2 / 1024}' "$log")
+  rows+=("| $name | $wall | $(awk -v u="$user" -v s="$sys" 'BEGIN {printf "%.2f", u + s}') | $rss |")
+}
+
+measure "synth (18 experts, full size)" "$pwmerge" synth --profile gr00t-n1.5 --experts 18 --layout all-linear --rank 8 \
+  --base-dtype bf16 --out "$work/bank"
+sync
+base_bytes=$(du -sb "$work/bank/base" | awk '{print $1}')
+expert_bytes=$(du -sb "$work/bank/experts/expert-00/adapter_model.safetensors" | awk '{print $1}')
+
+measure "copy floor: cp -r base + fsync" bash -c 'cp -r "$0/bank/base" "$0/copy" && sync "$0"/copy/*.safetensors' "$work"
+rm -rf "$work/copy"
+measure "static --method wa -> checkpoint" "$pwmerge" static --method wa --base "$work/bank/base" \
+  --experts-dir "$work/bank/experts" --out "$work/wa-checkpoint" --threads "$threads" --json
+measure "verify (checkpoint)" "$pwmerge" verify --base "$work/bank/base" "$work/wa-checkpoint"
+rm -rf "$work/wa-checkpoint"
+measure "static --method wa -> adapter" "$pwmerge" static --method wa --format adapter \
+  --experts-dir "$work/bank/experts" --out "$work/wa-adapter" --threads "$threads" --json
+adapter_bytes=$(du -sb "$work/wa-adapter/adapter_model.safetensors" | awk '{print $1}')
+
+echo "pwmerge e2e benchmark: $(nproc) CPUs, $(lscpu | sed -n 's/^Model name: *//p'), $(free -g | awk '/^Mem:/ {print $2}') GiB RAM"
+echo "base checkpoint: $base_bytes bytes ($(awk -v b="$base_bytes" 'BEGIN {printf "%.2f", b / 1e9}') GB); one expert's adapter_model.safetensors: $expert_bytes bytes; merged adapter (rank 144): $adapter_bytes bytes"
+echo
+echo "| step | wall (s) | CPU user+sys (s) | max RSS (MB) |"
+echo "|---|---:|---:|---:|"
+printf '%s\n' "${rows[@]}"
