@@ -267,6 +267,7 @@ TEST_F(CliE2E, WaCheckpointJsonSummary) {
   EXPECT_EQ(j["method"], "wa");
   EXPECT_EQ(j["parameters"]["method"], "wa");
   EXPECT_EQ(j["parameters"]["experts"], (nlohmann::json{"expert-00", "expert-01", "expert-02"}));
+  EXPECT_EQ(j["parameters"]["lambda"].get<double>(), 1.0);
   ASSERT_EQ(j["inputs"]["experts"].size(), kExperts);
   for (std::size_t t = 0; t < kExperts; ++t) {
     EXPECT_EQ(j["inputs"]["experts"][t]["name"], fs::path(expert(t)).filename().string());
@@ -280,7 +281,7 @@ TEST_F(CliE2E, WaCheckpointJsonSummary) {
   ASSERT_EQ(j["outputs"]["outputs"].size(), 1u);
   const nlohmann::json& only = j["outputs"]["outputs"][0];
   EXPECT_EQ(only["lambda"].get<double>(), 1.0);
-  EXPECT_EQ(fs::path(only["out_dir"].get<std::string>()).lexically_normal(), fs::path(wa_output() + "/").lexically_normal());
+  EXPECT_EQ(only["out_dir"].get<std::string>(), wa_output());
   EXPECT_TRUE(only["interface"]["verified"].get<bool>());
   EXPECT_EQ(only["interface"]["checks"], "enforced");
   EXPECT_EQ(j["outputs"]["modules"].size(), kModules);
