@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # End-to-end benchmark of pwmerge on the full-size GR00T-N1.5-named bank (18 rank-8 experts,
 # all-linear layout, bf16 base): synthesis, `static --method wa` to a checkpoint and to an
-# adapter, `verify`, and a plain copy of the base as the floor the checkpoint compile is
-# measured against. Prints a markdown table of wall time, CPU time (user+sys) and peak RSS.
+# adapter, `verify`, TIES / TSV / ISO-CTS / ISO-C in Core Space, a 10-value lambda sweep (and,
+# with WEIGHT=1, weight-space WA and TIES), and a plain copy of the base as the floor the
+# checkpoint compile is measured against. Prints a markdown table of wall time, CPU time (user+sys) and peak RSS.
 #
 #   bench/run_e2e.sh [WORK_DIR]        (default /tmp/pwmerge-bench; needs about 4 GB free)
 #
@@ -64,6 +65,25 @@ rm -rf "$work/wa-checkpoint"
 measure "static --method wa -> adapter" "$pwmerge" static --method wa --format adapter \
   --experts-dir "$work/bank/experts" --out "$work/wa-adapter" --threads "$threads" --json
 adapter_bytes=$(du -sb "$work/wa-adapter/adapter_model.safetensors" | awk '{print $1}')
+rm -rf "$work/wa-adapter"
+
+# The nonlinear static methods in Core Space, each to a checkpoint, and a 10-value sweep.
+for method in ties tsv iso-cts iso-c; do
+  measure "static --method $method -> checkpoint" "$pwmerge" static --method "$method" --base "$work/bank/base" \
+    --experts-dir "$work/bank/experts" --out "$work/$method" --threads "$threads" --json
+  rm -rf "$work/$method"
+done
+measure "static --method ties --lambda 0.1:1.0:0.1 (10 checkpoints)" "$pwmerge" static --method ties --lambda 0.1:1.0:0.1 \
+  --base "$work/bank/base" --experts-dir "$work/bank/experts" --out "$work/ties-sweep" --threads "$threads" --json
+rm -rf "$work/ties-sweep"
+# Weight space (the original papers' semantics) is far slower; WEIGHT=1 adds it.
+if [[ "${WEIGHT:-0}" == 1 ]]; then
+  for method in wa ties; do
+    measure "static --method $method --space weight -> checkpoint" "$pwmerge" static --method "$method" --space weight \
+      --base "$work/bank/base" --experts-dir "$work/bank/experts" --out "$work/$method-weight" --threads "$threads" --json
+    rm -rf "$work/$method-weight"
+  done
+fi
 
 echo "pwmerge e2e benchmark: $(nproc) CPUs, $(lscpu | sed -n 's/^Model name: *//p'), $(free -g | awk '/^Mem:/ {print $2}') GiB RAM"
 echo "base checkpoint: $base_bytes bytes ($(awk -v b="$base_bytes" 'BEGIN {printf "%.2f", b / 1e9}') GB); one expert's adapter_model.safetensors: $expert_bytes bytes; merged adapter (rank 144): $adapter_bytes bytes"

@@ -83,10 +83,13 @@ bool is_floating(Dtype dtype) {
 
 std::uint16_t float_to_bf16(float value) {
   const auto bits = std::bit_cast<std::uint32_t>(value);
-  if (std::isnan(value)) return static_cast<std::uint16_t>((bits >> 16) | 0x0040u);  // quiet NaN
-  // Round to nearest, ties to even: add 0x7FFF plus the lowest kept bit, then truncate.
+  // Round to nearest, ties to even: add 0x7FFF plus the lowest kept bit, then truncate. NaN
+  // (which the addition could carry into the sign) becomes a quiet NaN instead. Written as a
+  // select, not a branch, so encoding loops vectorise.
   const std::uint32_t rounding = 0x7FFFu + ((bits >> 16) & 1u);
-  return static_cast<std::uint16_t>((bits + rounding) >> 16);
+  const auto rounded = static_cast<std::uint16_t>((bits + rounding) >> 16);
+  const auto quiet_nan = static_cast<std::uint16_t>((bits >> 16) | 0x0040u);
+  return (bits & 0x7FFFFFFFu) > 0x7F800000u ? quiet_nan : rounded;
 }
 
 float bf16_to_float(std::uint16_t bits) {

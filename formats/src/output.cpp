@@ -44,7 +44,7 @@ void fsync_path(const std::string& path, bool directory) {
 
 }  // namespace
 
-OutputFile::OutputFile(std::string path) : path_(std::move(path)) {
+OutputFile::OutputFile(std::string path) : path_(std::move(path)), hasher_(std::make_unique<Sha256>()) {
   fd_ = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
   if (fd_ < 0) throw_error(ErrorCategory::kIo, path_, "cannot create: " + errno_text());
   buffer_.reserve(kBufferBytes);
@@ -60,8 +60,13 @@ void OutputFile::flush_buffer() {
   buffer_.clear();
 }
 
+void OutputFile::hash(std::span<const std::byte> bytes) {
+  if (hasher_) hasher_->update(bytes);
+}
+
 void OutputFile::write(std::span<const std::byte> bytes) {
   PWM_ASSERT(fd_ >= 0);
+  hash(bytes);
   written_ += bytes.size();
   if (buffer_.size() + bytes.size() <= kBufferBytes) {
     buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
@@ -79,6 +84,7 @@ void OutputFile::write(std::string_view text) {
 void OutputFile::append_from_file(const std::string& source_path, std::uint64_t offset, std::uint64_t length) {
   PWM_ASSERT(fd_ >= 0);
   flush_buffer();
+  hasher_.reset();  // the kernel copies these bytes; they are never seen here
   const int in = ::open(source_path.c_str(), O_RDONLY | O_CLOEXEC);
   if (in < 0) throw_error(ErrorCategory::kIo, source_path, "cannot open for reading: " + errno_text());
   auto in_offset = static_cast<off64_t>(offset);
@@ -129,12 +135,16 @@ void OutputFile::finish() {
   }
   fd_ = -1;
   finished_ = true;
+  if (hasher_) digest_ = hasher_->hex_digest();
 }
 
-void write_text_file(const std::string& path, std::string_view text) {
+void write_text_file(const std::string& path, std::string_view text) { write_text_file_hashed(path, text); }
+
+std::string write_text_file_hashed(const std::string& path, std::string_view text) {
   OutputFile file(path);
   file.write(text);
   file.finish();
+  return file.sha256();
 }
 
 void copy_file_verbatim(const std::string& source, const std::string& destination) {

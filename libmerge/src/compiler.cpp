@@ -35,11 +35,22 @@ std::vector<std::string> files_below(const std::string& folder) {
   return out;
 }
 
+// sha256 of every listed file, from `known` (digests taken while writing, or of the identical
+// input a file was copied from) where possible, otherwise read in parallel on the pool.
 Json hash_files(detail::ThreadPool& pool, const std::string& folder, const std::vector<std::string>& relative,
-                std::vector<OutputFileRecord>* records = nullptr) {
+                const std::unordered_map<std::string, std::string>& known, std::vector<OutputFileRecord>* records = nullptr) {
   std::vector<std::future<std::string>> digests;
-  for (const auto& rel : relative)
-    digests.push_back(pool.submit([path = (fs::path(folder) / rel).string()] { return sha256_file(path); }));
+  for (const auto& rel : relative) {
+    const std::string path = (fs::path(folder) / rel).string();
+    const auto it = known.find(path);
+    if (it != known.end()) {
+      std::promise<std::string> ready;
+      ready.set_value(it->second);
+      digests.push_back(ready.get_future());
+    } else {
+      digests.push_back(pool.submit([path] { return sha256_file(path); }));
+    }
+  }
   Json list = Json::array();
   for (std::size_t i = 0; i < relative.size(); ++i) {
     const std::string digest = digests[i].get();
@@ -135,11 +146,12 @@ class Compilation {
       const std::string relative = request_.lambdas.size() == 1 ? "" : lambda_folder_name(lambda);
       variants_.push_back({lambda, relative, fs::path(stage.staging()) / relative});
     }
+    // Inputs are hashed first: files copied verbatim then reuse the digest of their source.
+    const Json inputs = hash_inputs();
     if (options_.format == OutputFormat::kCheckpoint) write_checkpoints(stage);
     else write_adapters(stage);
     std::sort(report_.modules.begin(), report_.modules.end(),
               [](const ModuleReport& a, const ModuleReport& b) { return a.module < b.module; });
-    const Json inputs = hash_inputs();
     for (const auto& v : variants_) {
       copy_frozen_files_for_adapter(stage, v);
       const Json interface = prove_interface(v);
@@ -160,6 +172,16 @@ class Compilation {
 
   std::string path_in(StagedDirectory& stage, const Variant& v, const std::string& file) {
     return stage.path_for(v.relative.empty() ? file : v.relative + "/" + file);
+  }
+
+  // Copies and text files written through these two record their digests for the manifest.
+  void copy(const std::string& source, const std::string& destination) {
+    copy_file_verbatim(source, destination);
+    const auto it = digests_.find(source);
+    if (it != digests_.end()) digests_[destination] = it->second;
+  }
+  void text(const std::string& destination, const std::string& content) {
+    digests_[destination] = write_text_file_hashed(destination, content);
   }
 
   void tick() {
@@ -214,7 +236,7 @@ class Compilation {
         sizes_changed = sizes_changed || dtype != t.dtype;
       }
       if (std::none_of(merged.begin(), merged.end(), [](const BankModule* m) { return m != nullptr; })) {
-        for (const auto& v : variants_) copy_file_verbatim(shard.path(), path_in(stage, v, shard_name));
+        for (const auto& v : variants_) copy(shard.path(), path_in(stage, v, shard_name));
         report_.copied_shards += 1;
         report_.copied_tensors += shard.tensors().size();
         continue;
@@ -248,7 +270,10 @@ class Compilation {
           report_.copied_tensors += 1;
         }
       }
-      for (auto& w : writers) w->finish();
+      for (std::size_t v = 0; v < writers.size(); ++v) {
+        writers[v]->finish();
+        digests_[path_in(stage, variants_[v], shard_name)] = writers[v]->sha256();
+      }
     }
     if (base.sharded()) {
       const std::string index_source = (fs::path(base.folder()) / kIndexFileName).string();
@@ -261,8 +286,8 @@ class Compilation {
       }
       for (const auto& v : variants_) {
         const std::string out = path_in(stage, v, std::string(kIndexFileName));
-        if (sizes_changed) write_text_file(out, rewritten);
-        else copy_file_verbatim(index_source, out);
+        if (sizes_changed) text(out, rewritten);
+        else copy(index_source, out);
       }
     }
     std::set<std::string> handled(base.shard_names().begin(), base.shard_names().end());
@@ -270,7 +295,7 @@ class Compilation {
     handled.emplace(kManifestName);
     for (const auto& rel : files_below(base.folder()))
       if (!handled.count(rel))
-        for (const auto& v : variants_) copy_file_verbatim((fs::path(base.folder()) / rel).string(), path_in(stage, v, rel));
+        for (const auto& v : variants_) copy((fs::path(base.folder()) / rel).string(), path_in(stage, v, rel));
   }
 
   void write_adapters(StagedDirectory& stage) {
@@ -323,7 +348,10 @@ class Compilation {
         tick();
       }
     }
-    for (auto& w : writers) w->finish();
+    for (std::size_t v = 0; v < writers.size(); ++v) {
+      writers[v]->finish();
+      digests_[path_in(stage, variants_[v], std::string(kAdapterWeightsName))] = writers[v]->sha256();
+    }
 
     // Scale 1 everywhere: lora_alpha = r, and alpha_pattern = rank_pattern where ranks differ.
     std::map<std::int64_t, std::size_t> rank_votes;
@@ -354,7 +382,7 @@ class Compilation {
         {"rank_pattern", rank_pattern}, {"target_modules", targets},
         {"task_type", first.task_type.empty() ? Json(nullptr) : Json(first.task_type)}, {"use_dora", false},
         {"use_rslora", false}};
-    for (const auto& v : variants_) write_text_file(path_in(stage, v, std::string(kAdapterConfigName)), config.dump(2) + "\n");
+    for (const auto& v : variants_) text(path_in(stage, v, std::string(kAdapterConfigName)), config.dump(2) + "\n");
   }
 
   // Frozen files travel with an adapter too, so the runtime loads the same normalization.
@@ -368,7 +396,7 @@ class Compilation {
         const fs::path p = fs::path(folder) / file;
         std::error_code ec;
         if (fs::exists(p, ec)) {
-          copy_file_verbatim(p.string(), path_in(stage, v, file));
+          copy(p.string(), path_in(stage, v, file));
           break;
         }
       }
@@ -424,10 +452,15 @@ class Compilation {
 
   Json hash_inputs() {
     Json inputs = Json::object();
-    if (request_.base) inputs["base"] = {{"files", hash_files(pool_, request_.base->folder(), files_below(request_.base->folder()))}};
+    auto hash_folder = [this](const std::string& folder) {
+      const std::vector<std::string> files = files_below(folder);
+      const Json list = hash_files(pool_, folder, files, digests_);
+      for (std::size_t i = 0; i < files.size(); ++i) digests_[(fs::path(folder) / files[i]).string()] = list[i]["sha256"];
+      return list;
+    };
+    if (request_.base) inputs["base"] = {{"files", hash_folder(request_.base->folder())}};
     Json experts = Json::array();
-    for (const auto& e : request_.bank->experts())
-      experts.push_back({{"name", e.name()}, {"files", hash_files(pool_, e.folder(), files_below(e.folder()))}});
+    for (const auto& e : request_.bank->experts()) experts.push_back({{"name", e.name()}, {"files", hash_folder(e.folder())}});
     inputs["experts"] = experts;
     return inputs;
   }
@@ -438,7 +471,7 @@ class Compilation {
     out.out_dir = v.relative;
     std::vector<std::string> outputs = files_below(v.folder.string());
     outputs.erase(std::remove(outputs.begin(), outputs.end(), std::string(kManifestName)), outputs.end());
-    const Json output_files = hash_files(pool_, v.folder.string(), outputs, &out.files);
+    const Json output_files = hash_files(pool_, v.folder.string(), outputs, digests_, &out.files);
     Json modules = Json::array();
     for (const auto& m : report_.modules) {
       Json entry = {{"module", m.module}, {"rank", m.rank}};
@@ -471,6 +504,7 @@ class Compilation {
   std::size_t window_ = 1;
   std::size_t done_modules_ = 0;
   std::optional<std::vector<FrozenDigest>> base_frozen_digests_;
+  std::unordered_map<std::string, std::string> digests_;  // absolute path -> sha256
   CompileReport report_;
 };
 

@@ -3,7 +3,8 @@
 // Contract
 //  * OutputFile writes a new file with checked writes (short writes retried, errors thrown as
 //    kIo naming the path), and fsyncs it in finish(). A file not finished is removed by the
-//    destructor.
+//    destructor. It hashes what it writes on the way (SHA-256), so a manifest needs no second
+//    pass over the file; sha256() is empty when part of the file was copied in the kernel.
 //  * StagedDirectory stages a whole output folder in a hidden sibling of the destination
 //    (same filesystem, so the final rename is atomic). commit() fsyncs every staged folder and
 //    renames the stage into place; with `overwrite`, an existing destination is swapped out
@@ -12,7 +13,10 @@
 //  * The constructor refuses an existing destination unless `overwrite` (kUsage).
 #pragma once
 
+#include <pwmerge/formats/sha256.h>
+
 #include <cstdint>
+#include <memory>
 #include <span>
 #include <string>
 
@@ -33,10 +37,15 @@ class OutputFile {
   // Flushes, fsyncs and closes. Required for the file to survive.
   void finish();
   const std::string& path() const { return path_; }
+  // Digest of the whole file after finish(); "" when append_from_file() was used.
+  const std::string& sha256() const { return digest_; }
 
  private:
   void flush_buffer();
+  void hash(std::span<const std::byte> bytes);
   std::string path_;
+  std::unique_ptr<Sha256> hasher_;
+  std::string digest_;
   int fd_ = -1;
   std::uint64_t written_ = 0;
   std::string buffer_;
@@ -45,6 +54,8 @@ class OutputFile {
 
 // Writes `text` as a complete file (OutputFile + finish).
 void write_text_file(const std::string& path, std::string_view text);
+// Writes `text` as a complete file and returns its SHA-256.
+std::string write_text_file_hashed(const std::string& path, std::string_view text);
 // Copies a whole file byte for byte (copy_file_range, so a reflink or in-kernel copy where the
 // filesystem supports it), then fsyncs the copy.
 void copy_file_verbatim(const std::string& source, const std::string& destination);

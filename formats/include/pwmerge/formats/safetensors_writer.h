@@ -43,6 +43,8 @@ class SafetensorsWriter {
   // Next tensor in file order.
   void write_tensor(const std::string& name, std::span<const std::byte> bytes);
   void finish();
+  // SHA-256 of the written file, after finish().
+  const std::string& sha256() const { return file_.sha256(); }
 
   const std::vector<TensorPlan>& tensors() const { return tensors_; }
 
