@@ -7,6 +7,7 @@
 #include <pwmerge/core_space.h>
 #include <pwmerge/formats/dtype.h>
 #include <pwmerge/low_rank.h>
+#include <pwmerge/nonlinear_operators.h>
 #include <pwmerge/operators.h>
 
 #include <benchmark/benchmark.h>
@@ -145,5 +146,49 @@ void BM_Bf16DecodeEncode(benchmark::State& state) {
 BENCHMARK(BM_Bf16DecodeEncode)->Unit(benchmark::kMillisecond);
 
 }  // namespace
+
+// The nonlinear methods on one 1536 x 1536 module, in Core Space and in weight space. Core
+// Space runs the operator on 144 x 144 cores, weight space on the dense 1536 x 1536 updates;
+// TIES is basis dependent and ISO / TSV see a different spectrum in full space, so the two
+// differ: the counter rel_diff_vs_core = ||dW_weight - dW_core||_F / ||dW_core||_F reports by
+// how much (measured in the weight-space rows, against the Core Space result).
+enum Method { kTies, kTsv, kIsoCts, kIsoC };
+Eigen::MatrixXd run_method(int method, const std::vector<Eigen::MatrixXd>& m) {
+  switch (method) {
+    case kTies: return pwmerge::ties_merge(m, 0.2, pwmerge::SignMethod::kMass, nullptr);
+    case kTsv: return pwmerge::tsv_merge(m, nullptr);
+    case kIsoCts: return pwmerge::iso_cts_merge(m, 0.8, nullptr);
+    default: return pwmerge::iso_c_merge(m, nullptr);
+  }
+}
+const char* kMethodNames[] = {"ties", "tsv", "iso-cts", "iso-c"};
+
+Eigen::MatrixXd core_space_result(int method, const std::vector<pwmerge::ExpertFactors>& experts) {
+  const pwmerge::CoreSpace space = pwmerge::build_core_space(experts);
+  return space.reconstruct_dense(run_method(method, space.cores));
+}
+
+void BM_NonlinearCoreSpace(benchmark::State& state) {
+  const auto experts = make_bank(1536, 1536);
+  for (auto _ : state) benchmark::DoNotOptimize(core_space_result(static_cast<int>(state.range(0)), experts).data());
+  state.SetLabel(kMethodNames[state.range(0)]);
+}
+BENCHMARK(BM_NonlinearCoreSpace)->ArgName("method")->DenseRange(0, 3)->Unit(benchmark::kMillisecond);
+
+void BM_NonlinearWeightSpace(benchmark::State& state) {
+  const int method = static_cast<int>(state.range(0));
+  const auto experts = make_bank(1536, 1536);
+  Eigen::MatrixXd result;
+  for (auto _ : state) {
+    std::vector<Eigen::MatrixXd> dense;
+    for (const auto& e : experts) dense.push_back(e.b * e.a);
+    result = run_method(method, dense);
+    benchmark::DoNotOptimize(result.data());
+  }
+  const Eigen::MatrixXd core = core_space_result(method, experts);
+  state.counters["rel_diff_vs_core"] = (result - core).norm() / core.norm();
+  state.SetLabel(kMethodNames[method]);
+}
+BENCHMARK(BM_NonlinearWeightSpace)->ArgName("method")->DenseRange(0, 3)->Unit(benchmark::kMillisecond)->Iterations(1);
 
 BENCHMARK_MAIN();

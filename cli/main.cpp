@@ -11,8 +11,10 @@ int main(int argc, char** argv) {
   using namespace pwmerge::cli;
   // Module-sized buffers (tens of MB) come and go for every module: keep freed memory in the
   // heap instead of returning it with munmap, or every module pays its page faults again.
+  // One arena: worker threads' arenas cap at 64 MiB and would mmap every larger buffer anew.
   mallopt(M_MMAP_THRESHOLD, 1 << 30);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  mallopt(M_ARENA_MAX, 1);
   CLI::App app{"pwmerge: merge banks of LoRA experts into one deployable policy, keeping the action interface frozen"};
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("pwmerge ") + pwmerge::kVersion + " (" + pwmerge::kGitCommit + ")");

@@ -33,11 +33,23 @@ std::size_t open_regular_file(const std::string& path, Fd& file) {
 
 }  // namespace
 
-MappedFile::MappedFile(std::string path, const std::byte* data, std::size_t size)
-    : path_(std::move(path)), data_(data), size_(size) {}
+MappedFile::MappedFile(std::string path, int fd, const std::byte* data, std::size_t size)
+    : path_(std::move(path)), fd_(fd), data_(data), size_(size) {}
 
 MappedFile::~MappedFile() {
   if (size_ > 0) ::munmap(const_cast<std::byte*>(data_), size_);
+  if (fd_ >= 0) ::close(fd_);
+}
+
+void MappedFile::read_into(std::size_t offset, std::span<std::byte> out) const {
+  PWM_ASSERT(offset <= size_ && out.size() <= size_ - offset);
+  std::size_t done = 0;
+  while (done < out.size()) {
+    const ssize_t n = ::pread(fd_, out.data() + done, out.size() - done, static_cast<off_t>(offset + done));
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) throw_error(ErrorCategory::kIo, path_, "read at byte " + std::to_string(offset + done) + " failed: " + (n < 0 ? errno_text() : "file shrank"));
+    done += static_cast<std::size_t>(n);
+  }
 }
 
 std::shared_ptr<const MappedFile> MappedFile::open(const std::string& path) {
@@ -49,7 +61,9 @@ std::shared_ptr<const MappedFile> MappedFile::open(const std::string& path) {
     if (p == MAP_FAILED) throw_error(ErrorCategory::kIo, path, "cannot mmap " + std::to_string(size) + " bytes: " + errno_text());
     data = static_cast<const std::byte*>(p);
   }
-  return std::shared_ptr<const MappedFile>(new MappedFile(path, data, size));
+  auto mapped = std::shared_ptr<const MappedFile>(new MappedFile(path, file.fd, data, size));
+  file.fd = -1;  // owned by the mapping now
+  return mapped;
 }
 
 void MappedFile::advise_sequential(std::size_t offset, std::size_t length) const {

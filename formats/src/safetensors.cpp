@@ -154,6 +154,12 @@ SafetensorsFile::SafetensorsFile(std::string path, std::shared_ptr<const MappedF
 
 SafetensorsFile SafetensorsFile::open(const std::string& path) { return SafetensorsFile(path, MappedFile::open(path)); }
 
+void SafetensorsFile::read_into(const TensorInfo& tensor, std::span<std::byte> out, std::uint64_t offset) const {
+  PWM_ASSERT(offset <= tensor.byte_size() && out.size() <= tensor.byte_size() - offset);
+  if (mapping_) mapping_->read_into(static_cast<std::size_t>(header_.data_start + tensor.begin + offset), out);
+  else std::copy_n(data(tensor).begin() + static_cast<std::ptrdiff_t>(offset), out.size(), out.begin());
+}
+
 void SafetensorsFile::release(const TensorInfo& tensor) const {
   if (mapping_)
     mapping_->release(static_cast<std::size_t>(header_.data_start + tensor.begin), static_cast<std::size_t>(tensor.byte_size()));

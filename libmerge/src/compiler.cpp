@@ -73,14 +73,29 @@ Dtype resolve_dtype(OutputDtype requested, Dtype base) {
 
 // W0 + lambda dW for one module, encoded in `out_dtype`. The experts' factors were checked
 // finite when loaded; W0 is the base's own value.
-std::vector<std::byte> fold_module(const Checkpoint& base, const BankModule& module, const ModuleUpdate& update, double lambda,
+// A byte buffer that is not zero-filled on allocation: module-sized buffers are overwritten at
+// once, and zeroing them was a seventh of a compile's time.
+struct Buffer {
+  std::unique_ptr<std::byte[]> data;
+  std::size_t size = 0;
+  explicit Buffer(std::size_t n) : data(new std::byte[n]), size(n) {}
+  std::span<const std::byte> span() const { return {data.get(), size}; }
+};
+
+Buffer fold_module(const Checkpoint& base, const BankModule& module, const ModuleUpdate& update, double lambda,
                                    Dtype out_dtype) {
   const TensorLocation& where = base.at(module.base_tensor);
   const TensorInfo& t = *where.tensor;
   const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
-  std::vector<float> w(static_cast<std::size_t>(t.numel()));
-  decode_to_float(t.dtype, base.data(where), w);
-  base.release(where);
+  const auto numel = static_cast<std::size_t>(t.numel());
+  const std::unique_ptr<float[]> storage(new float[numel]);  // uninitialised: decoded into at once
+  const std::span<float> w(storage.get(), numel);
+  {
+    // Read, not mapped: one copy from the page cache instead of a page fault per 4 KiB.
+    const Buffer raw(static_cast<std::size_t>(t.byte_size()));
+    base.shards()[where.shard].read_into(t, std::span<std::byte>(raw.data.get(), raw.size));
+    decode_to_float(t.dtype, raw.span(), w);
+  }
   Eigen::Map<RowMajorF> weights(w.data(), m, n);
   if (update.is_dense()) {
     PWM_ASSERT(update.dense.rows() == m && update.dense.cols() == n);
@@ -92,8 +107,8 @@ std::vector<std::byte> fold_module(const Checkpoint& base, const BankModule& mod
     detail::gemm_accumulate_f32(static_cast<std::size_t>(m), static_cast<std::size_t>(n), static_cast<std::size_t>(b.cols()), b.data(),
                                 static_cast<std::size_t>(b.cols()), a.data(), static_cast<std::size_t>(n), w.data(), static_cast<std::size_t>(n));
   }
-  std::vector<std::byte> out(w.size() * (dtype_bits(out_dtype) / 8));
-  encode_from_float(out_dtype, w, out);
+  Buffer out(numel * (dtype_bits(out_dtype) / 8));
+  encode_from_float(out_dtype, w, std::span<std::byte>(out.data.get(), out.size));
   return out;
 }
 
@@ -124,7 +139,7 @@ std::int64_t planned_rank(const BankModule& module, const CompileOptions& option
 
 // Per-variant bytes of one module: folded tensors (checkpoint) or factor pairs (adapter).
 struct ModuleResult {
-  std::vector<std::vector<std::byte>> tensors;  // checkpoint: one per variant
+  std::vector<Buffer> tensors;  // checkpoint: one per variant
   std::vector<std::pair<std::vector<std::byte>, std::vector<std::byte>>> factors;  // adapter: (A, B) per variant
   ModuleReport report;
 };
@@ -260,7 +275,7 @@ class Compilation {
         if (merged[i]) {
           ModuleResult result = futures[i].get();
           --in_flight;
-          for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(t.name, result.tensors[v]);
+          for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(t.name, result.tensors[v].span());
           report_.merged_tensors += 1;
           report_.modules.push_back(std::move(result.report));
           tick();
@@ -418,14 +433,9 @@ class Compilation {
       if (options_.format == OutputFormat::kCheckpoint) {
         const Checkpoint out = Checkpoint::open(v.folder.string());
         for (const auto& d : *base_frozen_digests_) {
-          const TensorLocation& b = request_.base->at(d.name);
           const TensorLocation* o = out.find(d.name);
-          const auto bb = request_.base->data(b);
-          if (!o || o->tensor->dtype != b.tensor->dtype || o->tensor->shape != b.tensor->shape ||
-              !std::equal(bb.begin(), bb.end(), out.data(*o).begin(), out.data(*o).end()))
+          if (!o || !same_tensor(*request_.base, request_.base->at(d.name), out, *o))
             problems.push_back("frozen tensor " + d.name + " differs from the base");
-          request_.base->release(b);
-          if (o) out.release(*o);
         }
       }
       for (const auto& d : frozen_file_digests(profile, request_.base->folder())) {

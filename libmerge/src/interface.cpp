@@ -10,6 +10,9 @@
 
 namespace pwmerge {
 namespace fs = std::filesystem;
+namespace {
+constexpr std::uint64_t kChunkBytes = 4 << 20;  // streaming frozen tensors without mapping them
+}  // namespace
 
 bool glob_match(std::string_view pattern, std::string_view text) {
   // Iterative wildcard matching with single-star backtracking: linear in practice.
@@ -149,12 +152,30 @@ std::vector<FrozenDigest> frozen_tensor_digests(const InterfaceProfile& profile,
       if (!profile.is_frozen_tensor(t.name)) continue;
       Sha256 h;
       h.update(std::string(dtype_name(t.dtype)) + "|" + shape_to_string(t.shape) + "|");
-      h.update(shard.data(t));
-      shard.release(t);
+      std::vector<std::byte> chunk(std::min<std::uint64_t>(kChunkBytes, t.byte_size()));
+      for (std::uint64_t at = 0; at < t.byte_size(); at += chunk.size()) {
+        const auto n = static_cast<std::size_t>(std::min<std::uint64_t>(chunk.size(), t.byte_size() - at));
+        shard.read_into(t, std::span<std::byte>(chunk.data(), n), at);
+        h.update(std::span<const std::byte>(chunk.data(), n));
+      }
       out.push_back({t.name, h.hex_digest()});
     }
   std::sort(out.begin(), out.end(), [](const FrozenDigest& a, const FrozenDigest& b) { return a.name < b.name; });
   return out;
+}
+
+bool same_tensor(const Checkpoint& a, const TensorLocation& ta, const Checkpoint& b, const TensorLocation& tb) {
+  const TensorInfo& x = *ta.tensor;
+  const TensorInfo& y = *tb.tensor;
+  if (x.dtype != y.dtype || x.shape != y.shape) return false;
+  std::vector<std::byte> ca(std::min<std::uint64_t>(kChunkBytes, x.byte_size())), cb(ca.size());
+  for (std::uint64_t at = 0; at < x.byte_size(); at += ca.size()) {
+    const auto n = static_cast<std::size_t>(std::min<std::uint64_t>(ca.size(), x.byte_size() - at));
+    a.shards()[ta.shard].read_into(x, std::span<std::byte>(ca.data(), n), at);
+    b.shards()[tb.shard].read_into(y, std::span<std::byte>(cb.data(), n), at);
+    if (!std::equal(ca.begin(), ca.begin() + static_cast<std::ptrdiff_t>(n), cb.begin())) return false;
+  }
+  return true;
 }
 
 std::vector<FrozenDigest> frozen_file_digests(const InterfaceProfile& profile, const std::string& folder) {

@@ -87,13 +87,9 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
             if (!profile.is_frozen_tensor(t.name)) continue;
             report.frozen_tensors_checked += 1;
             const TensorLocation* o = merged.find(t.name);
-            const auto bb = shard.data(t);
             if (!o) report.problems.push_back("frozen tensor " + t.name + " is missing from the output");
-            else if (o->tensor->dtype != t.dtype || o->tensor->shape != t.shape ||
-                     !std::equal(bb.begin(), bb.end(), merged.data(*o).begin(), merged.data(*o).end()))
+            else if (!same_tensor(base, base.at(t.name), merged, *o))
               report.problems.push_back("frozen tensor " + t.name + " differs from the base");
-            shard.release(t);
-            if (o) merged.release(*o);
           }
       } else {
         const PeftAdapter adapter = PeftAdapter::open(merged_folder);

@@ -59,6 +59,8 @@ struct FrozenDigest {
 // Tensors: sha256 over "dtype|shape|" followed by the raw bytes, so a dtype or shape change
 // with equal bytes is still caught. Files: sha256 of the file.
 std::vector<FrozenDigest> frozen_tensor_digests(const InterfaceProfile& profile, const Checkpoint& checkpoint);
+// Whether two tensors have the same dtype, shape and bytes (read in chunks, not mapped).
+bool same_tensor(const Checkpoint& a, const TensorLocation& ta, const Checkpoint& b, const TensorLocation& tb);
 std::vector<FrozenDigest> frozen_file_digests(const InterfaceProfile& profile, const std::string& folder);
 
 }  // namespace pwmerge

@@ -28,14 +28,18 @@ class MappedFile {
 
   // Hint the kernel that [offset, offset+length) will be read soon, sequentially.
   void advise_sequential(std::size_t offset, std::size_t length) const;
+  // Copies [offset, offset + out.size()) into `out` with pread: for data read once into a
+  // buffer anyway, this skips a page fault per 4 KiB of the mapping (kIo on failure).
+  void read_into(std::size_t offset, std::span<std::byte> out) const;
   // Drops the pages wholly inside [offset, offset+length) from this process (they stay in the
   // page cache), so streaming through a large file does not grow the resident set. Views of
   // the range stay valid: a later read simply faults the pages back in.
   void release(std::size_t offset, std::size_t length) const;
 
  private:
-  MappedFile(std::string path, const std::byte* data, std::size_t size);
+  MappedFile(std::string path, int fd, const std::byte* data, std::size_t size);
   std::string path_;
+  int fd_;  // kept open (read-only) for read_into
   const std::byte* data_;
   std::size_t size_;
 };

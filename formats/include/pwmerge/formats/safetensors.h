@@ -84,6 +84,9 @@ class SafetensorsFile {
   const TensorInfo& at(std::string_view name) const;
   // The tensor's bytes; valid while this object (or a copy of it) lives.
   std::span<const std::byte> data(const TensorInfo& tensor) const;
+  // Copies out.size() bytes of the tensor, from `offset` within it, into `out`: pread for
+  // mapped files, so streaming through a tensor costs no page faults.
+  void read_into(const TensorInfo& tensor, std::span<std::byte> out, std::uint64_t offset = 0) const;
   // Done with this tensor for now: let its mapped pages go (see MappedFile::release).
   void release(const TensorInfo& tensor) const;
 
