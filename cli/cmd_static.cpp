@@ -89,6 +89,8 @@ int run_static(const StaticArgs& args) {
   request.base = base ? &*base : nullptr;
   request.update = static_merge_update(bank, merge);
   request.lambdas = merge.lambdas;
+  // Nonlinear weight-space updates are dense m x n: one module per worker bounds the memory.
+  if (merge.space == MergeSpace::kWeight && !is_linear(merge.method)) request.modules_in_flight = compile_options.resolved_threads();
   request.merge_record = static_merge_record(bank, merge);
   Json parameters = request.merge_record;
   parameters["lambda"] = merge.lambdas.size() == 1 ? Json(merge.lambdas.front()) : Json(merge.lambdas);

@@ -150,7 +150,9 @@ class Compilation {
       : request_(request), options_(options), progress_(progress), pool_(options.resolved_threads()) {
     for (const auto& m : request.bank->modules()) by_tensor_.emplace(m.base_tensor, &m);
     // A sweep holds one result per value for every module in flight: keep fewer in flight.
-    window_ = request.lambdas.size() > 1 ? pool_.size() + 1 : 2 * static_cast<std::size_t>(pool_.size());
+    window_ = request.modules_in_flight       ? request.modules_in_flight
+              : request.lambdas.size() > 1 ? pool_.size() + 1
+                                           : 2 * static_cast<std::size_t>(pool_.size());
   }
 
   CompileReport run() {

@@ -149,11 +149,16 @@ TiesStats TiesStats::from_counts(std::int64_t kept, std::int64_t numel, std::int
 
 Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats) {
   check_same_shape(tensors);
-  const ThinSvd svd = thin_svd(sum_of(tensors));
+  const Eigen::MatrixXd sum = sum_of(tensors);
+  const ThinSvd svd = thin_svd(sum);
   const double mean = svd.s.size() ? svd.s.mean() : 0.0;
   if (stats) {
     stats->singular_values = descending(svd.s);
     stats->isotropic_value = mean;
+    // Each expert's share of the summed update, <M_t, sum> / ||sum||^2 (the shares add to 1).
+    const double total = sum.squaredNorm();
+    stats->energy_fraction_per_expert.clear();
+    for (const auto& t : tensors) stats->energy_fraction_per_expert.push_back(total > 0 ? (t.array() * sum.array()).sum() / total : 0.0);
   }
   return mean * svd.u * svd.v.transpose();
 }

@@ -88,9 +88,7 @@ TEST_P(CliMethods, CheckpointAndAdapterCarryTheOperatorsUpdate) {
     EXPECT_NEAR(first["kept_fraction_per_expert"].get<double>(), 0.2, 0.01);
   } else {
     EXPECT_FALSE(first["singular_values"].empty());
-    if (method != "iso-c") {
-      EXPECT_EQ(first["energy_fraction_per_expert"].size(), 3u);
-    }
+    EXPECT_EQ(first["energy_fraction_per_expert"].size(), 3u);
   }
 }
 

@@ -104,6 +104,14 @@ TEST(IsoC, AllSingularValuesEqualTheMeanAndNuclearNormIsKept) {
   EXPECT_NEAR(s_out.sum(), s_in.sum(), 1e-10);
   EXPECT_LT((s_out.array() - s_in.mean()).abs().maxCoeff(), 1e-10);
   EXPECT_NEAR(stats.isotropic_value, s_in.mean(), 1e-12);
+  ASSERT_EQ(stats.energy_fraction_per_expert.size(), 3u);
+  const Eigen::MatrixXd sum = t[0] + t[1] + t[2];
+  double shares = 0;
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_NEAR(stats.energy_fraction_per_expert[i], (t[i].array() * sum.array()).sum() / sum.squaredNorm(), 1e-12);
+    shares += stats.energy_fraction_per_expert[i];
+  }
+  EXPECT_NEAR(shares, 1.0, 1e-12);
   // Idempotent.
   EXPECT_LT((iso_c_merge({out}, nullptr) - out).norm(), 1e-10);
 }

@@ -66,6 +66,9 @@ struct CompileRequest {
   std::function<ModuleUpdate(const BankModule&)> update;
   // One output per value; a single value writes straight into out_dir.
   std::vector<double> lambdas = {1.0};
+  // Modules computed ahead of the writer; 0 = automatic (twice the threads, fewer in a sweep).
+  // Updates that hold dense m x n matrices (weight-space merges) want one per thread.
+  std::size_t modules_in_flight = 0;
   // Method and parameters, recorded verbatim in the manifest.
   Json merge_record;
 };

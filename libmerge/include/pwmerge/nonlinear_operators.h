@@ -49,7 +49,7 @@ struct SpectrumStats {
   std::vector<double> singular_values;
   double isotropic_value = 0;  // ISO: the value every singular value is replaced by
   // TSV: share of each expert's energy (sum sigma^2) in its kept triplets; ISO-CTS: share in
-  // its task-specific triplets. Empty for ISO-C.
+  // its task-specific triplets; ISO-C: each expert's share <M_t, S> / ||S||^2 of the sum S.
   std::vector<double> energy_fraction_per_expert;
   long long common_dims = 0;  // ISO-CTS
   Json to_json() const;
