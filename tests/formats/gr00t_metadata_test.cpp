@@ -77,20 +77,6 @@ const char* kMetadata = R"({
 
 Json valid() { return parse_json_strict(kMetadata, kSource); }
 
-struct Caught {
-  bool thrown = false;
-  ErrorCategory category = ErrorCategory::kIo;
-  std::string what;
-};
-
-Caught catch_error(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return {true, e.category(), e.what()};
-  }
-  return {};
-}
 
 // Parsing `doc` must fail with kFormat, naming the file, the JSON path `where` and `detail`.
 void expect_format_error(const Json& doc, const std::string& where, const std::string& detail) {

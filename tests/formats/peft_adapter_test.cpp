@@ -18,23 +18,6 @@ namespace pwmerge::test {
 namespace {
 namespace fs = std::filesystem;
 
-struct Caught {
-  bool thrown = false;
-  ErrorCategory category = ErrorCategory::kIo;
-  std::string what;
-  std::string tensor;
-  std::string path;
-};
-
-Caught catch_error(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return {true, e.category(), e.what(), e.tensor(), e.path()};
-  }
-  return {};
-}
-
 // A factor tensor of the given shape with deterministic values.
 NamedTensor factor(const std::string& name, const Shape& shape, std::uint64_t seed = 1, Dtype dtype = Dtype::kF32) {
   std::uint64_t n = 1;

@@ -21,20 +21,6 @@ constexpr const char* kSource = "test/adapter_config.json";
 
 AdapterConfig parse(const std::string& text) { return parse_adapter_config(parse_json_strict(text, kSource), kSource); }
 
-struct Caught {
-  bool thrown = false;
-  ErrorCategory category = ErrorCategory::kIo;
-  std::string what;
-};
-
-Caught catch_error(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return {true, e.category(), e.what()};
-  }
-  return {};
-}
 
 // Parsing `text` must fail with kConfig, naming the file and `field`.
 void expect_config_error(const std::string& text, const std::string& field) {

@@ -82,6 +82,15 @@ Eigen::MatrixXd read_matrix(const SafetensorsFile& file, const std::string& name
   return Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(values.data(), rows, cols);
 }
 
+Caught catch_error(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const Error& e) {
+    return {true, e.category(), e.what(), e.tensor(), e.path()};
+  }
+  return {};
+}
+
 Eigen::MatrixXd random_matrix(Eigen::Index rows, Eigen::Index cols, std::uint64_t seed) {
   Eigen::MatrixXd m(rows, cols);
   std::uint64_t s = seed * 0x9E3779B97F4A7C15ull + 1;

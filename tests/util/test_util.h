@@ -5,7 +5,10 @@
 
 #include <Eigen/Dense>
 
+#include <pwmerge/error.h>
+
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -48,6 +51,16 @@ Eigen::MatrixXd read_matrix(const SafetensorsFile& file, const std::string& name
 
 // Deterministic pseudo-random matrix for tests (not std::normal_distribution: portable).
 Eigen::MatrixXd random_matrix(Eigen::Index rows, Eigen::Index cols, std::uint64_t seed);
+
+// What a call threw, if it threw a pwmerge::Error (anything else propagates and fails the test).
+struct Caught {
+  bool thrown = false;
+  ErrorCategory category = ErrorCategory::kIo;
+  std::string what;
+  std::string tensor;
+  std::string path;
+};
+Caught catch_error(const std::function<void()>& f);
 
 // Runs the pwmerge CLI with `args`; returns the exit code and fills stdout/stderr.
 int run_cli(const std::string& args, std::string* out = nullptr, std::string* err = nullptr);
