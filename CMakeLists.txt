@@ -47,7 +47,11 @@ target_compile_definitions(pwmerge_flags INTERFACE EIGEN_MPL2_ONLY)
 if(PWMERGE_NATIVE)
   target_compile_options(pwmerge_flags INTERFACE -march=native)
 endif()
-target_link_libraries(pwmerge_flags INTERFACE pwmerge_warnings)
+# Eigen's own dense kernels are fixed at compile time (SSE2 in a generic build); with
+# EIGEN_USE_BLAS its large double products go to OpenBLAS, which picks AVX2/AVX-512 kernels at
+# run time. Defined for every pwmerge target so all of them see one Eigen configuration.
+target_compile_definitions(pwmerge_flags INTERFACE EIGEN_USE_BLAS)
+target_link_libraries(pwmerge_flags INTERFACE pwmerge_warnings PWMERGE::OpenBLAS)
 
 execute_process(COMMAND git -C ${PROJECT_SOURCE_DIR} rev-parse --short=12 HEAD
                 OUTPUT_VARIABLE PWMERGE_GIT_COMMIT OUTPUT_STRIP_TRAILING_WHITESPACE

@@ -20,6 +20,7 @@ target_include_directories(pwmerge_merge PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
 target_link_libraries(pwmerge_merge
   PUBLIC pwmerge::formats Eigen3::Eigen
-  PRIVATE pwmerge_flags Threads::Threads SuiteSparse::CXSparse PWMERGE::OpenBLAS)
+  PRIVATE pwmerge_flags Threads::Threads SuiteSparse::CXSparse
+  PUBLIC PWMERGE::OpenBLAS)
 target_compile_features(pwmerge_merge PUBLIC cxx_std_20)
-target_compile_definitions(pwmerge_merge PUBLIC EIGEN_MPL2_ONLY)
+target_compile_definitions(pwmerge_merge PUBLIC EIGEN_MPL2_ONLY EIGEN_USE_BLAS)

@@ -586,6 +586,7 @@ Json CompileReport::to_json() const {
 
 CompileReport compile(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress) {
   PWM_ASSERT(request.bank && request.update);
+  detail::use_single_threaded_blas();
   if (request.lambdas.empty()) throw_error(ErrorCategory::kUsage, "", "lambda is an empty list");
   for (std::size_t i = 0; i < request.lambdas.size(); ++i)
     for (std::size_t j = 0; j < i; ++j)

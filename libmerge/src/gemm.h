@@ -8,6 +8,10 @@
 
 namespace pwmerge::detail {
 
+// Makes OpenBLAS single-threaded (once per process). Called before any work that reaches
+// BLAS, directly or through Eigen (EIGEN_USE_BLAS): pwmerge's own workers are the parallelism.
+void use_single_threaded_blas();
+
 // C (m x n, row stride ldc) += A (m x k, row stride lda) * B (k x n, row stride ldb).
 void gemm_accumulate_f32(std::size_t m, std::size_t n, std::size_t k, const float* a, std::size_t lda, const float* b,
                          std::size_t ldb, float* c, std::size_t ldc);

@@ -4,6 +4,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/nonlinear_operators.h>
 
+#include "gemm.h"
 #include "sparse_ties.h"
 
 namespace pwmerge {
@@ -42,6 +43,7 @@ Eigen::MatrixXd apply_method(const MergeOptions& options, const std::vector<Eige
 UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& options) {
   std::string error;
   if (!options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
+  detail::use_single_threaded_blas();
   const std::vector<double> coefficients = expert_coefficients(options, bank.size());
   return [&bank, options, coefficients](const BankModule& module) {
     std::vector<ExpertFactors> factors;
