@@ -66,14 +66,6 @@ std::shared_ptr<const MappedFile> MappedFile::open(const std::string& path) {
   return mapped;
 }
 
-void MappedFile::advise_sequential(std::size_t offset, std::size_t length) const {
-  if (size_ == 0 || offset >= size_) return;
-  const std::size_t page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
-  const std::size_t begin = offset / page * page;
-  const std::size_t end = std::min(size_, offset + length);
-  ::madvise(const_cast<std::byte*>(data_) + begin, end - begin, MADV_WILLNEED);
-}
-
 void MappedFile::release(std::size_t offset, std::size_t length) const {
   if (size_ == 0 || offset >= size_) return;
   const std::size_t page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));

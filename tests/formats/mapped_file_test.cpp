@@ -23,9 +23,12 @@ TEST(MappedFile, MapsTheWholeFile) {
   EXPECT_EQ(m->size(), 11u);
   EXPECT_EQ(m->path(), dir / "f");
   EXPECT_EQ(std::string(reinterpret_cast<const char*>(m->bytes().data()), m->size()), std::string("hello\0world", 11));
-  m->advise_sequential(0, 11);
-  m->advise_sequential(5, 1000);  // past the end: clamped
-  m->advise_sequential(100, 1);   // entirely past the end: ignored
+  // pread-based copies of a range, and releasing pages keeps views readable.
+  std::byte out[5];
+  m->read_into(6, out);
+  EXPECT_EQ(std::string(reinterpret_cast<const char*>(out), 5), "world");
+  m->release(0, 11);
+  EXPECT_EQ(static_cast<char>(m->bytes()[6]), 'w');
 }
 
 TEST(MappedFile, EmptyFileIsAnEmptySpan) {
@@ -34,7 +37,7 @@ TEST(MappedFile, EmptyFileIsAnEmptySpan) {
   const auto m = MappedFile::open(dir / "empty");
   EXPECT_EQ(m->size(), 0u);
   EXPECT_TRUE(m->bytes().empty());
-  m->advise_sequential(0, 10);
+  m->release(0, 10);  // nothing mapped: a no-op
 }
 
 TEST(MappedFile, Errors) {

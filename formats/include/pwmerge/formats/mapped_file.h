@@ -26,8 +26,6 @@ class MappedFile {
   std::size_t size() const { return size_; }
   const std::string& path() const { return path_; }
 
-  // Hint the kernel that [offset, offset+length) will be read soon, sequentially.
-  void advise_sequential(std::size_t offset, std::size_t length) const;
   // Copies [offset, offset + out.size()) into `out` with pread: for data read once into a
   // buffer anyway, this skips a page fault per 4 KiB of the mapping (kIo on failure).
   void read_into(std::size_t offset, std::span<std::byte> out) const;
