@@ -71,8 +71,6 @@ Dtype resolve_dtype(OutputDtype requested, Dtype base) {
   return base;
 }
 
-// W0 + lambda dW for one module, encoded in `out_dtype`. The experts' factors were checked
-// finite when loaded; W0 is the base's own value.
 // A byte buffer that is not zero-filled on allocation: module-sized buffers are overwritten at
 // once, and zeroing them was a seventh of a compile's time.
 struct Buffer {
@@ -82,32 +80,34 @@ struct Buffer {
   std::span<const std::byte> span() const { return {data.get(), size}; }
 };
 
-Buffer fold_module(const Checkpoint& base, const BankModule& module, const ModuleUpdate& update, double lambda,
-                                   Dtype out_dtype) {
+// W0 of one module decoded to float. Read, not mapped: one copy from the page cache instead
+// of a page fault per 4 KiB. Uninitialised storage: decoded into at once.
+std::unique_ptr<float[]> read_weights(const Checkpoint& base, const BankModule& module) {
   const TensorLocation& where = base.at(module.base_tensor);
   const TensorInfo& t = *where.tensor;
+  std::unique_ptr<float[]> w(new float[static_cast<std::size_t>(t.numel())]);
+  const Buffer raw(static_cast<std::size_t>(t.byte_size()));
+  base.shards()[where.shard].read_into(t, std::span<std::byte>(raw.data.get(), raw.size));
+  decode_to_float(t.dtype, raw.span(), std::span<float>(w.get(), static_cast<std::size_t>(t.numel())));
+  return w;
+}
+
+// w += lambda dW in place (w is the module's m x n weight, row-major), then encoded in
+// `out_dtype`. `a` is the low-rank A factor already in float (shared by every lambda). The
+// experts' factors were checked finite when loaded; W0 is the base's own value.
+Buffer fold_into(std::span<float> w, const BankModule& module, const ModuleUpdate& update, const RowMajorF& a, double lambda,
+                 Dtype out_dtype) {
   const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
-  const auto numel = static_cast<std::size_t>(t.numel());
-  const std::unique_ptr<float[]> storage(new float[numel]);  // uninitialised: decoded into at once
-  const std::span<float> w(storage.get(), numel);
-  {
-    // Read, not mapped: one copy from the page cache instead of a page fault per 4 KiB.
-    const Buffer raw(static_cast<std::size_t>(t.byte_size()));
-    base.shards()[where.shard].read_into(t, std::span<std::byte>(raw.data.get(), raw.size));
-    decode_to_float(t.dtype, raw.span(), w);
-  }
-  Eigen::Map<RowMajorF> weights(w.data(), m, n);
   if (update.is_dense()) {
     PWM_ASSERT(update.dense.rows() == m && update.dense.cols() == n);
-    weights += (lambda * update.dense).cast<float>();
+    Eigen::Map<RowMajorF>(w.data(), m, n) += (lambda * update.dense).cast<float>();
   } else {
-    PWM_ASSERT(update.low_rank.b.rows() == m && update.low_rank.a.cols() == n);
+    PWM_ASSERT(update.low_rank.b.rows() == m && a.cols() == n);
     const RowMajorF b = (lambda * update.low_rank.b).cast<float>();
-    const RowMajorF a = update.low_rank.a.cast<float>();
     detail::gemm_accumulate_f32(static_cast<std::size_t>(m), static_cast<std::size_t>(n), static_cast<std::size_t>(b.cols()), b.data(),
                                 static_cast<std::size_t>(b.cols()), a.data(), static_cast<std::size_t>(n), w.data(), static_cast<std::size_t>(n));
   }
-  Buffer out(numel * (dtype_bits(out_dtype) / 8));
+  Buffer out(w.size() * (dtype_bits(out_dtype) / 8));
   encode_from_float(out_dtype, w, std::span<std::byte>(out.data.get(), out.size));
   return out;
 }
@@ -206,11 +206,20 @@ class Compilation {
     if (progress_) progress_(done_modules_, request_.bank->modules().size());
   }
 
-  ModuleResult fold_all(const BankModule& module, const std::vector<Dtype>& dtypes) const {
+  // W0 is read and decoded once per module, whatever the number of lambdas: every variant but
+  // the last folds into a copy, the last into W0 itself.
+  ModuleResult fold_all(const BankModule& module, Dtype dtype) const {
     const ModuleUpdate update = request_.update(module);
+    const std::size_t numel = module.rows * module.cols;
+    const std::unique_ptr<float[]> w0 = read_weights(*request_.base, module);
+    const RowMajorF a = update.is_dense() ? RowMajorF() : RowMajorF(update.low_rank.a.cast<float>());
     ModuleResult r;
-    for (std::size_t v = 0; v < variants_.size(); ++v)
-      r.tensors.push_back(fold_module(*request_.base, module, update, variants_[v].lambda, dtypes[v]));
+    std::unique_ptr<float[]> copy(variants_.size() > 1 ? new float[numel] : nullptr);
+    for (std::size_t v = 0; v < variants_.size(); ++v) {
+      const bool last = v + 1 == variants_.size();
+      if (!last) std::copy_n(w0.get(), numel, copy.get());
+      r.tensors.push_back(fold_into(std::span<float>(last ? w0.get() : copy.get(), numel), module, update, a, variants_[v].lambda, dtype));
+    }
     r.report = {module.module, update.is_dense() ? static_cast<std::int64_t>(std::min(module.rows, module.cols)) : update.low_rank.rank(),
                 0.0, update.diagnostics};
     return r;
@@ -269,8 +278,8 @@ class Compilation {
         for (; next < plans.size() && in_flight < window_; ++next) {
           if (!merged[next]) continue;
           const BankModule* module = merged[next];
-          const std::vector<Dtype> dtypes(variants_.size(), plans[next].dtype);
-          futures[next] = pool_.submit([this, module, dtypes] { return fold_all(*module, dtypes); });
+          const Dtype dtype = plans[next].dtype;
+          futures[next] = pool_.submit([this, module, dtype] { return fold_all(*module, dtype); });
           ++in_flight;
         }
         const TensorInfo& t = shard.tensors()[i];

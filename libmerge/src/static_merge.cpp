@@ -10,13 +10,12 @@
 namespace pwmerge {
 namespace {
 
-// The method applied to the matrices of the experts that adapt a module.
-Eigen::MatrixXd apply_method(const MergeOptions& options, const std::vector<Eigen::MatrixXd>& tensors,
-                             const std::vector<double>& coefficient_of, Json* diagnostics) {
+// A nonlinear method applied to the matrices of the experts that adapt a module.
+Eigen::MatrixXd apply_method(const MergeOptions& options, const std::vector<Eigen::MatrixXd>& tensors, Json* diagnostics) {
   switch (options.method) {
     case MergeMethod::kWA:
     case MergeMethod::kTA:
-      return linear_merge(tensors, coefficient_of);
+      break;  // written as concatenated factors before any operator runs
     case MergeMethod::kTIES: {
       TiesStats stats;
       Eigen::MatrixXd merged = ties_merge(tensors, options.density, options.sign_method, &stats);
@@ -71,7 +70,7 @@ UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& o
     }
     if (options.space == MergeSpace::kCore) {
       const CoreSpace space = build_core_space(factors);
-      out.low_rank = space.reconstruct_factors(apply_method(options, space.cores, coefficient_of, &out.diagnostics));
+      out.low_rank = space.reconstruct_factors(apply_method(options, space.cores, &out.diagnostics));
       return out;
     }
     if (options.method == MergeMethod::kTIES) {
@@ -83,7 +82,7 @@ UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& o
     std::vector<Eigen::MatrixXd> dense;
     for (const auto& f : factors) dense.push_back(f.b * f.a);
     factors.clear();
-    out.dense = apply_method(options, dense, coefficient_of, &out.diagnostics);
+    out.dense = apply_method(options, dense, &out.diagnostics);
     return out;
   };
 }
