@@ -45,29 +45,16 @@ UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& o
   detail::use_single_threaded_blas();
   const std::vector<double> coefficients = expert_coefficients(options, bank.size());
   return [&bank, options, coefficients](const BankModule& module) {
-    std::vector<ExpertFactors> factors;
-    std::vector<double> coefficient_of;
-    for (const auto& entry : module.entries) {
-      factors.push_back(bank.load(module, entry));
-      coefficient_of.push_back(coefficients[entry.expert]);
-    }
     ModuleUpdate out;
     if (is_linear(options.method)) {
       // A linear merge in Core Space, U_B (sum_t c_t M_t) V_A^T, is exactly sum_t c_t B_t A_t:
       // the concatenated, scaled factors. Writing them directly skips two SVDs per module and
       // gives one rank-R product to fold — the same update, in either space.
-      Eigen::Index total = 0;
-      for (const auto& f : factors) total += f.b.cols();
-      out.low_rank.b.resize(static_cast<Eigen::Index>(module.rows), total);
-      out.low_rank.a.resize(total, static_cast<Eigen::Index>(module.cols));
-      Eigen::Index at = 0;
-      for (std::size_t i = 0; i < factors.size(); ++i) {
-        out.low_rank.b.middleCols(at, factors[i].b.cols()) = coefficient_of[i] * factors[i].b;
-        out.low_rank.a.middleRows(at, factors[i].a.rows()) = factors[i].a;
-        at += factors[i].b.cols();
-      }
+      out.low_rank = weighted_factor_sum(bank, module, coefficients);
       return out;
     }
+    std::vector<ExpertFactors> factors;
+    for (const auto& entry : module.entries) factors.push_back(bank.load(module, entry));
     if (options.space == MergeSpace::kCore) {
       const CoreSpace space = build_core_space(factors);
       out.low_rank = space.reconstruct_factors(apply_method(options, space.cores, &out.diagnostics));
@@ -85,6 +72,27 @@ UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& o
     out.dense = apply_method(options, dense, &out.diagnostics);
     return out;
   };
+}
+
+LowRankUpdate weighted_factor_sum(const ExpertBank& bank, const BankModule& module, const std::vector<double>& coefficients) {
+  PWM_ASSERT(coefficients.size() == bank.size());
+  std::vector<std::pair<double, ExpertFactors>> kept;
+  Eigen::Index total = 0;
+  for (const auto& entry : module.entries) {
+    if (coefficients[entry.expert] == 0.0) continue;
+    kept.emplace_back(coefficients[entry.expert], bank.load(module, entry));
+    total += kept.back().second.b.cols();
+  }
+  LowRankUpdate out;
+  out.b.resize(static_cast<Eigen::Index>(module.rows), total);
+  out.a.resize(total, static_cast<Eigen::Index>(module.cols));
+  Eigen::Index at = 0;
+  for (const auto& [c, f] : kept) {
+    out.b.middleCols(at, f.b.cols()) = c * f.b;
+    out.a.middleRows(at, f.a.rows()) = f.a;
+    at += f.b.cols();
+  }
+  return out;
 }
 
 Eigen::MatrixXd weight_space_update(const ExpertBank& bank, const BankModule& module, const MergeOptions& options) {

@@ -23,6 +23,11 @@ using UpdateProvider = std::function<ModuleUpdate(const BankModule&)>;
 
 UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& options);
 
+// sum_t c_t B_t A_t over the experts that adapt `module`, as stacked factors
+// B = [c_1 B_1 .. c_K B_K], A = [A_1; ..; A_K] in expert order; experts with c_t = 0 are left
+// out (not written as zero columns). `coefficients` has one entry per bank expert.
+LowRankUpdate weighted_factor_sum(const ExpertBank& bank, const BankModule& module, const std::vector<double>& coefficients);
+
 // The dense weight-space reference of a linear merge, sum_t c_t B_t A_t computed directly.
 Eigen::MatrixXd weight_space_update(const ExpertBank& bank, const BankModule& module, const MergeOptions& options);
 
