@@ -1,4 +1,5 @@
 // pwmerge static — a static merge of a whole bank, compiled to a checkpoint or an adapter.
+#include "merge_io.h"
 #include "common.h"
 
 #include <pwmerge/compiler.h>
@@ -6,7 +7,6 @@
 #include <pwmerge/static_merge.h>
 
 #include <cstdio>
-#include <filesystem>
 #include <optional>
 
 namespace pwmerge::cli {
@@ -14,24 +14,15 @@ namespace {
 
 struct StaticArgs {
   std::string method = "wa";
-  std::string base;
-  std::vector<std::string> experts;
-  std::string experts_dir;
-  std::string out;
-  std::string format = "checkpoint";
+  BankArgs bank;
+  OutputArgs output;
   std::string lambda = "1.0";
   std::string space = "core";
   double density = 0.2;
   std::string sign_method = "mass";
   double common_fraction = 0.8;
   std::string weights;
-  std::string dtype = "base";
-  std::string interface = "auto";
-  unsigned threads = 0;
-  bool force = false;
   bool json = false;
-  std::int64_t out_rank = 0;
-  bool allow_interface_changes = false;
 };
 
 int run_static(const StaticArgs& args) {
@@ -45,48 +36,18 @@ int run_static(const StaticArgs& args) {
   merge.common_fraction = args.common_fraction;
   if (!args.weights.empty()) merge.weights = parse_number_list(args.weights, "--weights");
 
-  CompileOptions compile_options;
-  compile_options.out_dir = args.out;
-  compile_options.format = args.format == "adapter" ? OutputFormat::kAdapter : OutputFormat::kCheckpoint;
-  compile_options.dtype = *parse_output_dtype(args.dtype);
-  compile_options.force = args.force;
-  compile_options.threads = args.threads;
-  if (args.out_rank > 0) compile_options.out_rank = args.out_rank;
+  const CompileOptions compile_options = compile_options_from(args.output, !args.bank.base.empty());
   std::string error;
-  if (!compile_options.is_valid(!args.base.empty(), &error)) throw UsageError(error);
-
-  // Refuse an existing destination before any expensive work (the compiler checks again).
-  std::error_code ec;
-  if (!args.force && std::filesystem::exists(std::filesystem::symlink_status(args.out, ec)))
-    throw UsageError("--out " + args.out + " exists; pass --force to replace it");
-  const auto folders = expert_folders(args.experts, args.experts_dir);
-  if (!merge.is_valid(folders.size(), &error)) throw UsageError(error);
-
-  std::optional<Checkpoint> base;
-  if (!args.base.empty()) base.emplace(Checkpoint::open(args.base));
-  std::vector<PeftAdapter> adapters;
-  for (const auto& f : folders) adapters.push_back(PeftAdapter::open(f));
-  std::vector<const PeftAdapter*> adapter_ptrs;
-  for (const auto& a : adapters) adapter_ptrs.push_back(&a);
-
-  // The interface check comes before anything else that could refuse an expert, so an expert
-  // that touches the action interface is reported as exactly that.
-  const std::string* base_folder = args.base.empty() ? nullptr : &args.base;
+  BankInputs in = open_bank_inputs(args.bank, [&](std::size_t experts) {
+    if (!merge.is_valid(experts, &error)) throw UsageError(error);
+  });
+  const ExpertBank& bank = *in.bank;
   CompileRequest request;
-  request.profile = resolve_profile(args.interface, base_folder, adapter_ptrs);
-  request.interface_checks_disabled = args.allow_interface_changes;
-  if (args.allow_interface_changes) {
-    log_line("WARNING: --allow-interface-changes: experts may change the frozen action interface (" + request.profile.name +
-             "); the merged policy's normalization statistics, action encoder or decoder may then differ from the base's,");
-    log_line("WARNING: and the manifest will say so. Merged policies whose action interface drifts are known to fail.");
-  } else {
-    check_experts(request.profile, base_folder, base ? &*base : nullptr, adapter_ptrs);
-  }
-
-  const ExpertBank bank = ExpertBank::build(std::move(adapters), base ? &*base : nullptr);
+  request.profile = in.profile;
+  request.interface_checks_disabled = in.interface_checks_disabled;
   const double load_s = clock.seconds();
   request.bank = &bank;
-  request.base = base ? &*base : nullptr;
+  request.base = in.base_ptr();
   request.update = static_merge_update(bank, merge);
   request.lambdas = merge.lambdas;
   // Nonlinear weight-space updates are dense m x n: one module per worker bounds the memory.
@@ -95,7 +56,7 @@ int run_static(const StaticArgs& args) {
   Json parameters = request.merge_record;
   parameters["lambda"] = merge.lambdas.size() == 1 ? Json(merge.lambdas.front()) : Json(merge.lambdas);
   log_line("merging " + std::to_string(bank.modules().size()) + " modules of " + std::to_string(bank.size()) + " experts with " +
-           args.method + " into " + args.out);
+           args.method + " into " + args.output.out);
   CompileReport report;
   {
     ProgressBar bar("modules");
@@ -110,7 +71,7 @@ int run_static(const StaticArgs& args) {
     for (std::size_t i = 0; i < bank.size(); ++i)
       experts.push_back({{"name", bank.experts()[i].name()}, {"folder", bank.experts()[i].folder()}, {"modules", bank.modules_of(i).size()}});
     Json out = {{"command", "static"},
-                {"inputs", {{"base", args.base.empty() ? Json(nullptr) : Json(args.base)}, {"experts", experts}}},
+                {"inputs", {{"base", args.bank.base.empty() ? Json(nullptr) : Json(args.bank.base)}, {"experts", experts}}},
                 {"method", args.method},
                 {"parameters", parameters},
                 {"outputs", report.to_json()},
@@ -118,7 +79,7 @@ int run_static(const StaticArgs& args) {
                 {"peak_rss_bytes", use.peak_rss_bytes}};
     std::printf("%s\n", out.dump(2).c_str());
   } else {
-    std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.out.c_str(),
+    std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.output.out.c_str(),
                 report.outputs.size() > 1 ? (" (" + std::to_string(report.outputs.size()) + " lambda values)").c_str() : "",
                 report.merged_tensors, report.copied_tensors, report.copied_shards, use.wall_s);
   }
@@ -142,29 +103,14 @@ Command add_static(CLI::App& app) {
       ->check(CLI::IsMember({"mass", "count"}))->capture_default_str();
   cmd->add_option("--common-fraction", args->common_fraction, "iso-cts: share of the common subspace, in (0, 1]")
       ->check(CLI::Range(0.0, 1.0))->capture_default_str();
-  cmd->add_option("--base", args->base, "Base checkpoint folder (required for --format checkpoint)");
-  cmd->add_option("--expert", args->experts, "Expert adapter folder (repeat for each expert)");
-  cmd->add_option("--experts-dir", args->experts_dir, "Folder whose subfolders (name order) are the experts");
-  cmd->add_option("--out", args->out, "Output folder (must not exist unless --force)")->required();
-  cmd->add_option("--format", args->format, "checkpoint: W0 + lambda*dW folded; adapter: a merged PEFT adapter")
-      ->check(CLI::IsMember({"checkpoint", "adapter"}))->capture_default_str();
+  add_bank_options(cmd, args->bank, "Base checkpoint folder (required for --format checkpoint)");
+  add_output_options(cmd, args->output, true);
   cmd->add_option("--lambda", args->lambda,
                   "Scale of the merged update: one value, a list 0.1,0.5,0.8 or a range 0.1:1.0:0.1 (one output per value in "
                   "OUT/lambda-<value>/). The paper's validated values: 0.8 for ties, 0.3 for tsv, 0.4 for iso-cts")
       ->capture_default_str();
   cmd->add_option("--weights", args->weights, "Per-expert weights w1,w2,... in expert order (default all 1)");
-  cmd->add_option("--dtype", args->dtype, "dtype of merged tensors: base, f32, bf16, f16 (other tensors are copied as they are)")
-      ->check(CLI::IsMember({"base", "f32", "bf16", "f16"}))->capture_default_str();
-  cmd->add_option("--interface", args->interface, "Frozen action interface: auto, none, gr00t-n1.5 or a profile JSON file")
-      ->capture_default_str();
-  cmd->add_option("--threads", args->threads, "Worker threads (0 = all cores); the output is the same for any value")
-      ->capture_default_str();
-  cmd->add_option("--out-rank", args->out_rank, "Adapter output: truncate each module to this rank by SVD (reports dropped energy)");
-  cmd->add_flag("--force", args->force, "Replace an existing output folder");
   cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
-  cmd->add_flag("--allow-interface-changes", args->allow_interface_changes,
-                "DANGEROUS: skip the frozen-interface checks; experts may then change normalization statistics, action "
-                "encoder or decoder, the manifest records it and `pwmerge verify` fails");
   return {cmd, [args] { return run_static(*args); }};
 }
 

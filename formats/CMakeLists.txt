@@ -10,6 +10,7 @@ add_library(pwmerge_formats
   src/checkpoint.cpp
   src/peft.cpp
   src/gr00t_metadata.cpp
+  src/context_file.cpp
   src/sha256.cpp)
 add_library(pwmerge::formats ALIAS pwmerge_formats)
 target_include_directories(pwmerge_formats PUBLIC

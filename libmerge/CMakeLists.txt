@@ -13,6 +13,7 @@ add_library(pwmerge_merge
   src/compiler.cpp
   src/gemm.cpp
   src/verify.cpp
+  src/router.cpp
   src/synth.cpp)
 add_library(pwmerge::merge ALIAS pwmerge_merge)
 target_include_directories(pwmerge_merge PUBLIC

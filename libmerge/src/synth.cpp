@@ -49,6 +49,8 @@ class Rng {
   }
   // Uniform in [-1, 1).
   double uniform() { return static_cast<double>(next() >> 11) * 0x1p-52 - 1.0; }
+  // Uniform in [0, n) (the modulo bias, below 2^-40 here, does not matter for synthetic data).
+  std::uint64_t below(std::uint64_t n) { return next() % n; }
 
  private:
   static std::uint64_t rotl(std::uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
@@ -240,6 +242,59 @@ void write_expert(const std::string& dir, std::size_t expert, std::uint64_t divi
   write_text_file((fs::path(dir) / kGr00tMetadataPath).string(), metadata);
 }
 
+// Routing episodes drawn from the task structure (synth.h says what each token is).
+void write_contexts(const std::string& path, std::uint64_t divisor, const SynthOptions& options) {
+  const auto width = static_cast<Eigen::Index>(Widths(divisor).context);
+  const std::uint64_t tokens = divisor == 1 ? 300 : 24;
+  const std::uint64_t episodes = options.contexts;
+  std::vector<Eigen::MatrixXd> bases;
+  for (std::size_t t = 0; t < options.experts; ++t) bases.push_back(synth_task_basis(divisor, t, options.seed));
+  const double sqrt3 = std::sqrt(3.0);  // uniform in [-sqrt3, sqrt3) has unit variance
+  const double noise = 0.3 / std::sqrt(static_cast<double>(width));
+  const auto in_subspace = [&](Rng& rng, const Eigen::MatrixXd& basis, Eigen::Index dims) {
+    Eigen::VectorXd z(dims);
+    for (Eigen::Index j = 0; j < dims; ++j) z(j) = sqrt3 * rng.uniform();
+    return Eigen::VectorXd(basis.leftCols(dims) * z);
+  };
+
+  std::vector<float> values(static_cast<std::size_t>(episodes * tokens * static_cast<std::uint64_t>(width)));
+  std::vector<std::uint8_t> mask(episodes * tokens, 0);
+  std::vector<std::int64_t> labels(episodes);
+  for (std::uint64_t e = 0; e < episodes; ++e) {
+    const std::size_t task = e % options.experts;
+    labels[e] = static_cast<std::int64_t>(task);
+    Rng rng = rng_for(options.seed, "context-episode", e);
+    const std::uint64_t valid = tokens / 2 + rng.below(tokens - tokens / 2 + 1);
+    const std::size_t distractor = options.experts > 1 ? (task + 1 + rng.below(options.experts - 1)) % options.experts : task;
+    for (std::uint64_t p = 0; p < tokens; ++p) {
+      // Token p's kind by its position among the valid tokens: 60% task, 20% group, 10%
+      // distractor, 10% background; padding is loud content of another task.
+      const double position = static_cast<double>(p) / static_cast<double>(valid);
+      Eigen::VectorXd h = Eigen::VectorXd::Zero(width);
+      double spread = noise;
+      if (p >= valid) h = 25.0 * in_subspace(rng, bases[(task + 1) % options.experts], kTaskDims);
+      else if (position < 0.6) h = in_subspace(rng, bases[task], kTaskDims);
+      else if (position < 0.8) h = in_subspace(rng, bases[task], kSharedDims);
+      else if (position < 0.9) h = in_subspace(rng, bases[distractor], kTaskDims);
+      else spread = std::sqrt(8.0 / static_cast<double>(width)) * sqrt3;  // as energetic as a task token
+      for (Eigen::Index i = 0; i < width; ++i) h(i) += spread * rng.uniform();
+      float* out = values.data() + (e * tokens + p) * static_cast<std::uint64_t>(width);
+      for (Eigen::Index i = 0; i < width; ++i) out[i] = static_cast<float>(h(i));
+      mask[e * tokens + p] = p < valid ? 1 : 0;
+    }
+  }
+  const std::vector<TensorPlan> plans = reference_order({{"context", Dtype::kF32, {episodes, tokens, static_cast<std::uint64_t>(width)}},
+                                                         {"labels", Dtype::kI64, {episodes}},
+                                                         {"mask", Dtype::kU8, {episodes, tokens}}});
+  SafetensorsWriter writer(path, plans);
+  for (const auto& plan : plans) {
+    if (plan.name == "context") writer.write_tensor(plan.name, std::as_bytes(std::span(values)));
+    else if (plan.name == "labels") writer.write_tensor(plan.name, std::as_bytes(std::span(labels)));
+    else writer.write_tensor(plan.name, std::as_bytes(std::span(mask)));
+  }
+  writer.finish();
+}
+
 }  // namespace
 
 bool SynthOptions::is_valid(std::string* error) const {
@@ -256,6 +311,7 @@ bool SynthOptions::is_valid(std::string* error) const {
   if (!std::isfinite(alpha) || alpha <= 0) return fail("--alpha = " + std::to_string(alpha) + ", violated constraint: alpha > 0");
   if (base_dtype != Dtype::kF32 && base_dtype != Dtype::kBF16)
     return fail("--base-dtype = " + std::string(dtype_name(base_dtype)) + ", violated constraint: f32 or bf16");
+  if (contexts > 100000) return fail("--contexts = " + std::to_string(contexts) + ", violated constraint: contexts <= 100000");
   if (out_dir.empty()) return fail("--out = \"\", violated constraint: an output folder is required");
   return true;
 }
@@ -367,6 +423,10 @@ SynthReport synthesize(const SynthOptions& options) {
   }
   report.base_dir = (fs::path(options.out_dir) / "base").string();
   report.adapted_modules = gr00t_adapted_modules(options.layout).size();
+  if (options.contexts > 0) {
+    write_contexts(stage.path_for(std::string(kSynthContextsName)), divisor, options);
+    report.contexts_file = (fs::path(options.out_dir) / kSynthContextsName).string();
+  }
   stage.commit();
   return report;
 }

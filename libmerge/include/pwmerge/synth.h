@@ -18,6 +18,14 @@
 // objects) and 4 directions of its own. Each expert's lora_A rows on the cross-attention
 // key/value projections (even DiT blocks, attn1.to_k / attn1.to_v) lie in its task subspace
 // (plus 5% isotropic noise); every other factor is uniform noise of matching scale.
+// With contexts > 0, OUT/contexts.safetensors holds that many routing episodes (the batched
+// context file format of formats/context_file.h): a shared `context` [E, P, w] of vision-language
+// tokens, `mask` [E, P] and `labels` [E], episode i belonging to expert i mod K. Each episode's
+// valid tokens (between P/2 and P; P = 300 full size, 24 tiny) mix, in fixed proportions,
+// tokens of its task subspace (60%), tokens of the 4 directions its group shares (20%: they
+// cannot tell group members apart), tokens of one other task (10%, a distractor object) and
+// isotropic background (10%), each with a little isotropic noise. Padding tokens hold large
+// values, so a router that ignored the mask would be visibly wrong.
 // Everything is deterministic for a seed (a portable xoshiro256** generator, no libm calls).
 #pragma once
 
@@ -41,6 +49,7 @@ struct SynthOptions {
   SynthLayout layout = SynthLayout::kAllLinear;
   Dtype base_dtype = Dtype::kBF16;  // F32 or BF16
   std::uint64_t seed = 0;
+  std::size_t contexts = 0;  // routing episodes written to OUT/contexts.safetensors
   std::string out_dir;
   bool force = false;
 
@@ -66,7 +75,10 @@ struct SynthReport {
   std::vector<std::string> expert_dirs;
   std::uint64_t base_tensor_bytes = 0;
   std::size_t adapted_modules = 0;
+  std::string contexts_file;  // empty without contexts
 };
+
+inline constexpr std::string_view kSynthContextsName = "contexts.safetensors";
 
 SynthReport synthesize(const SynthOptions& options);
 

@@ -1,0 +1,73 @@
+#include "merge_io.h"
+
+#include "common.h"
+
+#include <filesystem>
+
+namespace pwmerge::cli {
+
+void add_bank_options(CLI::App* cmd, BankArgs& args, const std::string& base_help) {
+  cmd->add_option("--base", args.base, base_help);
+  cmd->add_option("--expert", args.experts, "Expert adapter folder (repeat for each expert)");
+  cmd->add_option("--experts-dir", args.experts_dir, "Folder whose subfolders (name order) are the experts");
+  cmd->add_option("--interface", args.interface, "Frozen action interface: auto, none, gr00t-n1.5 or a profile JSON file")
+      ->capture_default_str();
+  cmd->add_flag("--allow-interface-changes", args.allow_interface_changes,
+                "DANGEROUS: skip the frozen-interface checks; experts may then change normalization statistics, action "
+                "encoder or decoder, the manifest records it and `pwmerge verify` fails");
+}
+
+BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::size_t)>& validate_count) {
+  const auto folders = expert_folders(args.experts, args.experts_dir);
+  if (validate_count) validate_count(folders.size());
+  BankInputs in;
+  if (!args.base.empty()) in.base.emplace(Checkpoint::open(args.base));
+  std::vector<PeftAdapter> adapters;
+  for (const auto& f : folders) adapters.push_back(PeftAdapter::open(f));
+  std::vector<const PeftAdapter*> adapter_ptrs;
+  for (const auto& a : adapters) adapter_ptrs.push_back(&a);
+
+  const std::string* base_folder = args.base.empty() ? nullptr : &args.base;
+  in.profile = resolve_profile(args.interface, base_folder, adapter_ptrs);
+  in.interface_checks_disabled = args.allow_interface_changes;
+  if (args.allow_interface_changes) {
+    log_line("WARNING: --allow-interface-changes: experts may change the frozen action interface (" + in.profile.name +
+             "); the merged policy's normalization statistics, action encoder or decoder may then differ from the base's,");
+    log_line("WARNING: and the manifest will say so. Merged policies whose action interface drifts are known to fail.");
+  } else {
+    check_experts(in.profile, base_folder, in.base_ptr(), adapter_ptrs);
+  }
+  in.bank = std::make_unique<ExpertBank>(ExpertBank::build(std::move(adapters), in.base_ptr()));
+  return in;
+}
+
+void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required) {
+  auto* out = cmd->add_option("--out", args.out, "Output folder (must not exist unless --force)");
+  if (out_required) out->required();
+  cmd->add_option("--format", args.format, "checkpoint: W0 + lambda*dW folded; adapter: a merged PEFT adapter")
+      ->check(CLI::IsMember({"checkpoint", "adapter"}))->capture_default_str();
+  cmd->add_option("--dtype", args.dtype, "dtype of merged tensors: base, f32, bf16, f16 (other tensors are copied as they are)")
+      ->check(CLI::IsMember({"base", "f32", "bf16", "f16"}))->capture_default_str();
+  cmd->add_option("--threads", args.threads, "Worker threads (0 = all cores); the output is the same for any value")
+      ->capture_default_str();
+  cmd->add_option("--out-rank", args.out_rank, "Adapter output: truncate each module to this rank by SVD (reports dropped energy)");
+  cmd->add_flag("--force", args.force, "Replace an existing output folder");
+}
+
+CompileOptions compile_options_from(const OutputArgs& args, bool have_base) {
+  CompileOptions options;
+  options.out_dir = args.out;
+  options.format = args.format == "adapter" ? OutputFormat::kAdapter : OutputFormat::kCheckpoint;
+  options.dtype = *parse_output_dtype(args.dtype);
+  options.force = args.force;
+  options.threads = args.threads;
+  if (args.out_rank > 0) options.out_rank = args.out_rank;
+  std::string error;
+  if (!options.is_valid(have_base, &error)) throw UsageError(error);
+  std::error_code ec;
+  if (!args.force && std::filesystem::exists(std::filesystem::symlink_status(args.out, ec)))
+    throw UsageError("--out " + args.out + " exists; pass --force to replace it");
+  return options;
+}
+
+}  // namespace pwmerge::cli

@@ -1,0 +1,59 @@
+// What static, route and serve share: the base and expert options, opening them read-only,
+// resolving and checking the frozen action interface, building the bank; and the options of
+// a compiled output.
+#pragma once
+
+#include <pwmerge/bank.h>
+#include <pwmerge/compiler.h>
+#include <pwmerge/interface.h>
+
+#include <CLI/CLI.hpp>
+
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace pwmerge::cli {
+
+struct BankArgs {
+  std::string base;
+  std::vector<std::string> experts;
+  std::string experts_dir;
+  std::string interface = "auto";
+  bool allow_interface_changes = false;
+};
+
+// Registers --base, --expert, --experts-dir, --interface, --allow-interface-changes.
+void add_bank_options(CLI::App* cmd, BankArgs& args, const std::string& base_help);
+
+struct BankInputs {
+  std::optional<Checkpoint> base;
+  InterfaceProfile profile;
+  bool interface_checks_disabled = false;
+  std::unique_ptr<ExpertBank> bank;
+  const Checkpoint* base_ptr() const { return base ? &*base : nullptr; }
+};
+
+// Opens everything and runs the interface checks before anything else can refuse an expert,
+// so an expert that touches the action interface is reported as exactly that.
+// `validate_count` sees the number of expert folders first (a usage error is cheaper then).
+BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::size_t)>& validate_count = {});
+
+struct OutputArgs {
+  std::string out;
+  std::string format = "checkpoint";
+  std::string dtype = "base";
+  unsigned threads = 0;
+  std::int64_t out_rank = 0;
+  bool force = false;
+};
+
+// Registers --out (required when `out_required`), --format, --dtype, --threads, --out-rank, --force.
+void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required);
+
+// Validated compile options; refuses an existing destination before any expensive work
+// (the compiler checks again). UsageError naming the flag.
+CompileOptions compile_options_from(const OutputArgs& args, bool have_base);
+
+}  // namespace pwmerge::cli
