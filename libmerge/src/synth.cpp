@@ -265,16 +265,23 @@ void write_contexts(const std::string& path, std::uint64_t divisor, const SynthO
     labels[e] = static_cast<std::int64_t>(task);
     Rng rng = rng_for(options.seed, "context-episode", e);
     const std::uint64_t valid = tokens / 2 + rng.below(tokens - tokens / 2 + 1);
-    const std::size_t distractor = options.experts > 1 ? (task + 1 + rng.below(options.experts - 1)) % options.experts : task;
+    // The distractor is a sibling in the task's group half of the time: the two then share
+    // objects and directions, and a distractor-heavy scene can mislead a router.
+    const std::size_t group = task / kGroupSize * kGroupSize, group_size = std::min(kGroupSize, options.experts - group);
+    std::size_t distractor = task;
+    if (group_size > 1 && rng.below(2) == 0) distractor = group + (task - group + 1 + rng.below(group_size - 1)) % group_size;
+    else if (options.experts > 1) distractor = (task + 1 + rng.below(options.experts - 1)) % options.experts;
+    const double task_share = 0.35 + 0.3 * (rng.uniform() + 1.0) / 2.0;
     for (std::uint64_t p = 0; p < tokens; ++p) {
-      // Token p's kind by its position among the valid tokens: 60% task, 20% group, 10%
-      // distractor, 10% background; padding is loud content of another task.
+      // Token p's kind by its position among the valid tokens: task (35-65%), the group's
+      // shared directions (20%), the distractor (the rest up to 90%), background (10%);
+      // padding is loud content of another task.
       const double position = static_cast<double>(p) / static_cast<double>(valid);
       Eigen::VectorXd h = Eigen::VectorXd::Zero(width);
       double spread = noise;
       if (p >= valid) h = 25.0 * in_subspace(rng, bases[(task + 1) % options.experts], kTaskDims);
-      else if (position < 0.6) h = in_subspace(rng, bases[task], kTaskDims);
-      else if (position < 0.8) h = in_subspace(rng, bases[task], kSharedDims);
+      else if (position < task_share) h = in_subspace(rng, bases[task], kTaskDims);
+      else if (position < task_share + 0.2) h = in_subspace(rng, bases[task], kSharedDims);
       else if (position < 0.9) h = in_subspace(rng, bases[distractor], kTaskDims);
       else spread = std::sqrt(8.0 / static_cast<double>(width)) * sqrt3;  // as energetic as a task token
       for (Eigen::Index i = 0; i < width; ++i) h(i) += spread * rng.uniform();

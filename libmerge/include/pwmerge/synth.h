@@ -21,10 +21,11 @@
 // With contexts > 0, OUT/contexts.safetensors holds that many routing episodes (the batched
 // context file format of formats/context_file.h): a shared `context` [E, P, w] of vision-language
 // tokens, `mask` [E, P] and `labels` [E], episode i belonging to expert i mod K. Each episode's
-// valid tokens (between P/2 and P; P = 300 full size, 24 tiny) mix, in fixed proportions,
-// tokens of its task subspace (60%), tokens of the 4 directions its group shares (20%: they
-// cannot tell group members apart), tokens of one other task (10%, a distractor object) and
-// isotropic background (10%), each with a little isotropic noise. Padding tokens hold large
+// valid tokens (between P/2 and P; P = 300 full size, 24 tiny) mix tokens of its task subspace
+// (35-65%, drawn per episode), of the 4 directions its group shares (20%: they cannot tell
+// group members apart), of one distractor task (the rest up to 90%; a sibling in the group
+// half of the time, so some scenes mislead a router) and isotropic background (10%), each
+// with a little isotropic noise. Padding tokens hold large
 // values, so a router that ignored the mask would be visibly wrong.
 // Everything is deterministic for a seed (a portable xoshiro256** generator, no libm calls).
 #pragma once
