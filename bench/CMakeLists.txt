@@ -8,3 +8,6 @@ endif()
 
 add_executable(pwmerge_bench micro_bench.cpp)
 target_link_libraries(pwmerge_bench PRIVATE pwmerge::merge benchmark::benchmark pwmerge_flags)
+
+add_executable(pwmerge_route_bench route_bench.cpp)
+target_link_libraries(pwmerge_route_bench PRIVATE pwmerge::merge benchmark::benchmark pwmerge_flags)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # End-to-end benchmark of pwmerge on the full-size GR00T-N1.5-named bank (18 rank-8 experts,
 # all-linear layout, bf16 base): synthesis, `static --method wa` to a checkpoint and to an
-# adapter, `verify`, TIES / TSV / ISO-CTS / ISO-C in Core Space, a 10-value lambda sweep (and,
+# adapter, `verify`, `route` over 40 episodes and one routed policy compiled both ways, TIES / TSV / ISO-CTS / ISO-C in Core Space, a 10-value lambda sweep (and,
 # with WEIGHT=1, weight-space WA and TIES), and a plain copy of the base as the floor the
 # checkpoint compile is measured against. Prints a markdown table of wall time, CPU time (user+sys) and peak RSS.
 #
@@ -50,8 +50,8 @@ measure() {
   rows+=("| $name | $wall | $(awk -v u="$user" -v s="$sys" 'BEGIN {printf "%.2f", u + s}') | $rss |")
 }
 
-measure "synth (18 experts, full size)" "$pwmerge" synth --profile gr00t-n1.5 --experts 18 --layout all-linear --rank 8 \
-  --base-dtype bf16 --out "$work/bank"
+measure "synth (18 experts, full size, 40 contexts)" "$pwmerge" synth --profile gr00t-n1.5 --experts 18 --layout all-linear --rank 8 \
+  --base-dtype bf16 --contexts 40 --out "$work/bank"
 sync
 base_bytes=$(du -sb "$work/bank/base" | awk '{print $1}')
 expert_bytes=$(du -sb "$work/bank/experts/expert-00/adapter_model.safetensors" | awk '{print $1}')
@@ -66,6 +66,17 @@ measure "static --method wa -> adapter" "$pwmerge" static --method wa --format a
   --experts-dir "$work/bank/experts" --out "$work/wa-adapter" --threads "$threads" --json
 adapter_bytes=$(du -sb "$work/wa-adapter/adapter_model.safetensors" | awk '{print $1}')
 rm -rf "$work/wa-adapter"
+
+# The context-guided merge: route a batch of 40 episodes (8 scoring layers, up to 300 valid
+# 2048-wide tokens each), then compile one episode's policy as an adapter and a checkpoint.
+measure "route (40 episodes, adaptive)" "$pwmerge" route --experts-dir "$work/bank/experts" \
+  --context "$work/bank/contexts.safetensors" --threads "$threads" --json
+measure "route --episode 0 -> adapter" "$pwmerge" route --experts-dir "$work/bank/experts" --episode 0 \
+  --context "$work/bank/contexts.safetensors" --format adapter --out "$work/routed-adapter" --threads "$threads" --json
+rm -rf "$work/routed-adapter"
+measure "route --episode 0 -> checkpoint" "$pwmerge" route --experts-dir "$work/bank/experts" --episode 0 --base "$work/bank/base" \
+  --context "$work/bank/contexts.safetensors" --out "$work/routed-checkpoint" --threads "$threads" --json
+rm -rf "$work/routed-checkpoint"
 
 # The nonlinear static methods in Core Space, each to a checkpoint, and a 10-value sweep.
 for method in ties tsv iso-cts iso-c; do
