@@ -4,6 +4,7 @@
 
 #include <pwmerge/compiler.h>
 #include <pwmerge/error.h>
+#include <pwmerge/router.h>
 #include <pwmerge/static_merge.h>
 
 #include <gtest/gtest.h>
@@ -72,6 +73,47 @@ TEST(RealAdapterMerge, GemmaBankWithDifferentRanksAndTargets) {
   expect_merge_matches_dense({"ao-wei-gemma3-270m-svg-adapter", "ao-wei-gemma3-270m-svg-seed123", "fanyihan-max-gemma3-270m-logo",
                               "0112ly-gemma3-270m-logo"},
                              MergeMethod::kTA, {1.0, 0.5, 2.0, -1.0});
+}
+
+// The router on real adapters of one base (Gemma 3 270M, ranks 4 and 8, alphas 4 to 32): every
+// score equals the dense definition ||dW H||^2 / (||dW||^2 ||H||^2) computed here from the files.
+TEST(RealAdapterRoute, GemmaQueryProjectionScoresEqualTheDenseDefinition) {
+  if (!fs::is_directory(kFixtures)) GTEST_SKIP() << "fixtures folder " << kFixtures << " is absent";
+  const std::vector<std::string> names = {"ao-wei-gemma3-270m-svg-adapter", "ao-wei-gemma3-270m-svg-seed123",
+                                          "fanyihan-max-gemma3-270m-logo", "0112ly-gemma3-270m-logo"};
+  std::vector<PeftAdapter> adapters, reference;
+  for (const auto& n : names) {
+    adapters.push_back(PeftAdapter::open(kFixtures + "/" + n));
+    reference.push_back(PeftAdapter::open(kFixtures + "/" + n));
+  }
+  const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
+  RouterOptions options;
+  options.layers = R"(.*layers\.(0|5|11)\.self_attn\.q_proj)";
+  const Router router = Router::build(bank, options);
+  ASSERT_EQ(router.layers().size(), 3u);
+  const auto width = static_cast<Eigen::Index>(router.layers()[0].width);
+  const Eigen::MatrixXd tokens = random_matrix(width, 12, 5).cast<float>().cast<double>();  // columns are tokens
+  EpisodeContext context;
+  context.tokens = 12;
+  context.layers.push_back({"", static_cast<std::uint64_t>(width), {}});
+  for (Eigen::Index p = 0; p < tokens.cols(); ++p)
+    for (Eigen::Index i = 0; i < width; ++i) context.layers[0].values.push_back(static_cast<float>(tokens(i, p)));
+  const auto e = router.score(context);
+  for (std::size_t t = 0; t < names.size(); ++t)
+    for (std::size_t l = 0; l < 3; ++l) {
+      const std::string& module = router.layers()[l].name;
+      const LoraModule* m = reference[t].find(module);
+      ASSERT_NE(m, nullptr) << names[t] << " " << module;
+      const Eigen::MatrixXd dw = reference[t].config().scale_for(module) * read_matrix(reference[t].weights(), m->b->name) *
+                                 read_matrix(reference[t].weights(), m->a->name);
+      const double expected = (dw * tokens).squaredNorm() / (dw.squaredNorm() * tokens.squaredNorm());
+      EXPECT_NEAR(e[t][l], expected, 1e-5 * expected) << names[t] << " " << module;
+    }
+  // The weights of the decision form a distribution.
+  const RoutingDecision d = router.route(context);
+  double total = 0;
+  for (double w : d.weights) total += w;
+  EXPECT_NEAR(total, 1.0, 1e-12);
 }
 
 TEST(RealAdapterMerge, Gpt2FanInFanOutStaysInConv1dLayout) {
