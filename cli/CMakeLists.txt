@@ -1,3 +1,3 @@
 # cli: the thin `pwmerge` front end over libmerge.
-add_executable(pwmerge main.cpp common.cpp cmd_synth.cpp cmd_static.cpp cmd_inspect.cpp cmd_verify.cpp)
+add_executable(pwmerge main.cpp common.cpp cmd_synth.cpp cmd_static.cpp cmd_inspect.cpp cmd_verify.cpp cmd_calib.cpp)
 target_link_libraries(pwmerge PRIVATE pwmerge::merge CLI11::CLI11 pwmerge_flags)

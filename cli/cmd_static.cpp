@@ -3,9 +3,13 @@
 
 #include <pwmerge/compiler.h>
 #include <pwmerge/interface.h>
+#include <pwmerge/formats/sha256.h>
+#include <pwmerge/ssr.h>
 #include <pwmerge/static_merge.h>
 
+#include <cmath>
 #include <cstdio>
+#include <map>
 #include <filesystem>
 #include <optional>
 
@@ -32,7 +36,29 @@ struct StaticArgs {
   bool json = false;
   std::int64_t out_rank = 0;
   bool allow_interface_changes = false;
+  std::string calib;
+  double ridge = 1e-4;
+  bool ridge_given = false;
 };
+
+// What the summary says about an SSR merge: modules that fell back to R = I and the relative
+// output error on the calibration data of ssr, ta and wa, aggregated over modules by energy.
+Json ssr_summary(const CompileReport& report) {
+  Json fallback = Json::array();
+  double target = 0;
+  std::map<std::string, double> error_energy;
+  for (const auto& m : report.modules) {
+    const Json& d = m.diagnostics;
+    if (d.value("router", "") == "identity: no calibration tokens") fallback.push_back(m.module);
+    if (!d.contains("relative_output_error")) continue;
+    const double t = d["target_energy"].get<double>();
+    target += t;
+    for (const auto& [method, e] : d["relative_output_error"].items()) error_energy[method] += e.get<double>() * e.get<double>() * t;
+  }
+  Json errors = Json::object();
+  for (const auto& [method, e] : error_energy) errors[method] = target > 0 ? std::sqrt(e / target) : 0.0;
+  return {{"modules_without_tokens", fallback}, {"relative_output_error", errors}};
+}
 
 int run_static(const StaticArgs& args) {
   Stopwatch clock;
@@ -43,6 +69,10 @@ int run_static(const StaticArgs& args) {
   merge.density = args.density;
   merge.sign_method = args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;
   merge.common_fraction = args.common_fraction;
+  merge.ridge = args.ridge;
+  if (merge.method == MergeMethod::kSSR && args.calib.empty()) throw UsageError("--method ssr needs calibration data: --calib FILE");
+  if (merge.method != MergeMethod::kSSR && !args.calib.empty()) throw UsageError("--calib applies to --method ssr only");
+  if (merge.method != MergeMethod::kSSR && args.ridge_given) throw UsageError("--ridge applies to --method ssr only");
   if (!args.weights.empty()) merge.weights = parse_number_list(args.weights, "--weights");
 
   CompileOptions compile_options;
@@ -87,11 +117,28 @@ int run_static(const StaticArgs& args) {
   const double load_s = clock.seconds();
   request.bank = &bank;
   request.base = base ? &*base : nullptr;
-  request.update = static_merge_update(bank, merge);
+  SsrStatistics ssr_stats;
+  if (merge.method == MergeMethod::kSSR) {
+    CalibrationKind kind = CalibrationKind::kRaw;
+    {
+      ProgressBar bar("calibration modules");
+      ssr_stats = load_calibration(bank, args.calib, compile_options.threads, &kind, [&bar](std::size_t done, std::size_t total) {
+        throw_if_interrupted();
+        bar.update(done, total);
+      });
+    }
+    request.update = ssr_merge_update(bank, ssr_stats, merge);
+    request.merge_record = static_merge_record(bank, merge);
+    request.merge_record["calibration"] = {{"file", std::filesystem::path(args.calib).filename().string()},
+                                           {"kind", calibration_kind_name(kind)},
+                                           {"sha256", sha256_file(args.calib)}};
+  } else {
+    request.update = static_merge_update(bank, merge);
+    request.merge_record = static_merge_record(bank, merge);
+  }
   request.lambdas = merge.lambdas;
   // Nonlinear weight-space updates are dense m x n: one module per worker bounds the memory.
   if (merge.space == MergeSpace::kWeight && !is_linear(merge.method)) request.modules_in_flight = compile_options.resolved_threads();
-  request.merge_record = static_merge_record(bank, merge);
   Json parameters = request.merge_record;
   parameters["lambda"] = merge.lambdas.size() == 1 ? Json(merge.lambdas.front()) : Json(merge.lambdas);
   log_line("merging " + std::to_string(bank.modules().size()) + " modules of " + std::to_string(bank.size()) + " experts with " +
@@ -105,6 +152,15 @@ int run_static(const StaticArgs& args) {
     });
   }
   const ResourceUse use = clock.use();
+  if (merge.method == MergeMethod::kSSR) {
+    const Json summary = ssr_summary(report);
+    if (!summary["modules_without_tokens"].empty())
+      log_line(std::to_string(summary["modules_without_tokens"].size()) + " modules had no calibration tokens: R = I (task arithmetic) there");
+    const Json& e = summary["relative_output_error"];
+    if (e.contains("ssr"))
+      log_line("relative output error on the calibration data (lambda 1): ssr " + std::to_string(e["ssr"].get<double>()) + ", ta " +
+               std::to_string(e["ta"].get<double>()) + ", wa " + std::to_string(e["wa"].get<double>()));
+  }
   if (args.json) {
     Json experts = Json::array();
     for (std::size_t i = 0; i < bank.size(); ++i)
@@ -116,6 +172,7 @@ int run_static(const StaticArgs& args) {
                 {"outputs", report.to_json()},
                 {"timings", {{"load_s", load_s}, {"compile_s", use.wall_s - load_s}, {"total_s", use.wall_s}, {"cpu_s", use.cpu_s}}},
                 {"peak_rss_bytes", use.peak_rss_bytes}};
+    if (merge.method == MergeMethod::kSSR) out["ssr"] = ssr_summary(report);
     std::printf("%s\n", out.dump(2).c_str());
   } else {
     std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.out.c_str(),
@@ -132,8 +189,12 @@ Command add_static(CLI::App& app) {
   auto args = std::make_shared<StaticArgs>();
   cmd->add_option("--method", args->method,
                   "wa: weighted average; ta: task arithmetic; ties: trim, elect sign, disjoint mean; iso-c: isotropic "
-                  "spectrum; iso-cts: common + task-specific subspaces; tsv: task singular vectors")
-      ->check(CLI::IsMember({"wa", "ta", "ties", "iso-c", "iso-cts", "tsv"}))->capture_default_str();
+                  "spectrum; iso-cts: common + task-specific subspaces; tsv: task singular vectors; ssr: SSR-Merge, a ridge regression on "
+                  "calibration inputs (needs --calib)")
+      ->check(CLI::IsMember({"wa", "ta", "ties", "iso-c", "iso-cts", "tsv", "ssr"}))->capture_default_str();
+  cmd->add_option("--calib", args->calib,
+                  "ssr: calibration file, raw inputs (calib.<module>.<expert>) or statistics from `pwmerge calib reduce`");
+  auto* ridge = cmd->add_option("--ridge", args->ridge, "ssr: ridge on the token-normalised correlation G/N, > 0")->capture_default_str();
   cmd->add_option("--space", args->space, "core: merge the Core Space cores (exact, fast); weight: merge the dense updates as the original papers do")
       ->check(CLI::IsMember({"core", "weight"}))->capture_default_str();
   cmd->add_option("--density", args->density, "ties: fraction of entries kept per expert, in (0, 1]")
@@ -165,7 +226,10 @@ Command add_static(CLI::App& app) {
   cmd->add_flag("--allow-interface-changes", args->allow_interface_changes,
                 "DANGEROUS: skip the frozen-interface checks; experts may then change normalization statistics, action "
                 "encoder or decoder, the manifest records it and `pwmerge verify` fails");
-  return {cmd, [args] { return run_static(*args); }};
+  return {cmd, [args, ridge] {
+            args->ridge_given = ridge->count() > 0;
+            return run_static(*args);
+          }};
 }
 
 }  // namespace pwmerge::cli

@@ -22,6 +22,9 @@ Command add_synth(CLI::App& app) {
       ->check(CLI::IsMember({"all-linear", "qkv"}))->capture_default_str();
   cmd->add_option("--base-dtype", *dtype, "Base checkpoint dtype")->check(CLI::IsMember({"f32", "bf16"}))->capture_default_str();
   cmd->add_option("--seed", options->seed, "Random seed (output is deterministic for a seed)")->capture_default_str();
+  cmd->add_option("--calib", options->calib_tokens,
+                  "Also write OUT/calib.safetensors: this many calibration tokens per expert and adapted module (SSR-Merge; 0 = none)")
+      ->capture_default_str();
   cmd->add_option("--out", options->out_dir, "Output folder (base/ and experts/ inside)")->required();
   cmd->add_flag("--force", options->force, "Replace an existing output folder");
   cmd->add_flag("--json", *json, "Print a JSON summary on stdout");
@@ -36,6 +39,7 @@ Command add_synth(CLI::App& app) {
               Json out = {{"command", "synth"}, {"profile", options->profile}, {"base", report.base_dir},
                           {"experts", report.expert_dirs}, {"adapted_modules", report.adapted_modules},
                           {"base_tensor_bytes", report.base_tensor_bytes}, {"resources", clock.use().to_json()}};
+              out["calib"] = report.calib_file.empty() ? Json(nullptr) : Json(report.calib_file);
               std::printf("%s\n", out.dump(2).c_str());
             } else {
               std::printf("wrote %s (%llu tensor bytes) and %zu experts adapting %zu modules under %s\n", report.base_dir.c_str(),

@@ -69,5 +69,6 @@ Command add_synth(CLI::App& app);
 Command add_static(CLI::App& app);
 Command add_inspect(CLI::App& app);
 Command add_verify(CLI::App& app);
+Command add_calib(CLI::App& app);
 
 }  // namespace pwmerge::cli

@@ -10,7 +10,8 @@ add_library(pwmerge_formats
   src/checkpoint.cpp
   src/peft.cpp
   src/gr00t_metadata.cpp
-  src/sha256.cpp)
+  src/sha256.cpp
+  src/calibration.cpp)
 add_library(pwmerge::formats ALIAS pwmerge_formats)
 target_include_directories(pwmerge_formats PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)

@@ -13,7 +13,10 @@ add_library(pwmerge_merge
   src/compiler.cpp
   src/gemm.cpp
   src/verify.cpp
-  src/synth.cpp)
+  src/synth.cpp
+  src/synth_calib.cpp
+  src/ssr.cpp
+  src/ssr_calibration.cpp)
 add_library(pwmerge::merge ALIAS pwmerge_merge)
 target_include_directories(pwmerge_merge PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>

@@ -177,6 +177,27 @@ StagedDirectory::StagedDirectory(std::string destination, bool overwrite)
   ::chmod(staging_.c_str(), 0777 & ~mask);
 }
 
+std::string staging_path_for(const std::string& destination) {
+  const fs::path dest(destination);
+  fs::path parent = dest.parent_path();
+  if (parent.empty()) parent = ".";
+  return (parent / ("." + dest.filename().string() + ".pwmerge-tmp-" + std::to_string(::getpid()))).string();
+}
+
+void rename_into_place(const std::string& staged, const std::string& destination, bool overwrite) {
+  const unsigned flags = overwrite ? 0u : RENAME_NOREPLACE;
+  if (::renameat2(AT_FDCWD, staged.c_str(), AT_FDCWD, destination.c_str(), flags) != 0) {
+    const bool existed = errno == EEXIST;
+    const std::string reason = errno_text();
+    std::error_code ec;
+    fs::remove(staged, ec);
+    if (existed) throw_error(ErrorCategory::kUsage, destination, "destination exists; pass --force to replace it");
+    throw_error(ErrorCategory::kIo, destination, "cannot move the output into place: " + reason);
+  }
+  fs::path parent = fs::path(destination).parent_path();
+  fsync_path(parent.empty() ? "." : parent.string(), true);
+}
+
 StagedDirectory::~StagedDirectory() {
   if (!committed_) {
     std::error_code ec;

@@ -17,7 +17,8 @@ struct MethodName {
   const char* name;
 };
 constexpr MethodName kMethods[] = {{MergeMethod::kWA, "wa"},     {MergeMethod::kTA, "ta"},        {MergeMethod::kTIES, "ties"},
-                                   {MergeMethod::kISOC, "iso-c"}, {MergeMethod::kISOCTS, "iso-cts"}, {MergeMethod::kTSV, "tsv"}};
+                                   {MergeMethod::kISOC, "iso-c"}, {MergeMethod::kISOCTS, "iso-cts"}, {MergeMethod::kTSV, "tsv"},
+                                   {MergeMethod::kSSR, "ssr"}};
 
 std::string number_text(double v) {
   char buf[64];
@@ -61,6 +62,7 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
   if (!(density > 0 && density <= 1)) return fail("--density = " + number_text(density) + ", violated constraint: 0 < density <= 1");
   if (!(common_fraction > 0 && common_fraction <= 1))
     return fail("--common-fraction = " + number_text(common_fraction) + ", violated constraint: 0 < common-fraction <= 1");
+  if (!(ridge > 0) || !std::isfinite(ridge)) return fail("--ridge = " + number_text(ridge) + ", violated constraint: 0 < ridge, finite");
   if (!weights.empty()) {
     if (!is_linear(method))
       return fail(std::string("--weights given with method ") + method_name(method) + ", violated constraint: --weights applies to wa and ta");

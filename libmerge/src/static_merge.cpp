@@ -16,6 +16,8 @@ Eigen::MatrixXd apply_method(const MergeOptions& options, const std::vector<Eige
     case MergeMethod::kWA:
     case MergeMethod::kTA:
       break;  // written as concatenated factors before any operator runs
+    case MergeMethod::kSSR:
+      break;  // needs calibration statistics: ssr_merge_update() (ssr.h)
     case MergeMethod::kTIES: {
       TiesStats stats;
       Eigen::MatrixXd merged = ties_merge(tensors, options.density, options.sign_method, &stats);
@@ -42,6 +44,8 @@ Eigen::MatrixXd apply_method(const MergeOptions& options, const std::vector<Eige
 UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& options) {
   std::string error;
   if (!options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
+  if (options.method == MergeMethod::kSSR)
+    throw_error(ErrorCategory::kUsage, "", "method ssr needs calibration statistics (--calib FILE): use ssr_merge_update()");
   detail::use_single_threaded_blas();
   const std::vector<double> coefficients = expert_coefficients(options, bank.size());
   return [&bank, options, coefficients](const BankModule& module) {
@@ -117,6 +121,7 @@ Json static_merge_record(const ExpertBank& bank, const MergeOptions& options) {
     record["sign_method"] = options.sign_method == SignMethod::kMass ? "mass" : "count";
   }
   if (options.method == MergeMethod::kISOCTS) record["common_fraction"] = options.common_fraction;
+  if (options.method == MergeMethod::kSSR) record["ridge"] = options.ridge;
   return record;
 }
 

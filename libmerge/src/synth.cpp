@@ -8,6 +8,8 @@
 #include <pwmerge/formats/peft.h>
 #include <pwmerge/formats/safetensors_writer.h>
 
+#include "synth_detail.h"
+
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -15,6 +17,10 @@
 
 namespace pwmerge {
 namespace fs = std::filesystem;
+using detail::ends_with;
+using detail::is_cross_attention_kv;
+using detail::Rng;
+using detail::rng_for;
 namespace {
 
 constexpr std::size_t kTaskDims = 8;
@@ -24,56 +30,12 @@ constexpr std::size_t kDitBlocks = 16;
 constexpr std::size_t kVlBlocks = 4;
 constexpr std::size_t kCategories = 32;
 
-// xoshiro256** seeded through splitmix64: portable, fast, identical on every platform.
-class Rng {
- public:
-  explicit Rng(std::uint64_t seed) {
-    for (auto& s : state_) {
-      seed += 0x9E3779B97F4A7C15ull;
-      std::uint64_t z = seed;
-      z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-      z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-      s = z ^ (z >> 31);
-    }
-  }
-  std::uint64_t next() {
-    const std::uint64_t result = rotl(state_[1] * 5, 7) * 9;
-    const std::uint64_t t = state_[1] << 17;
-    state_[2] ^= state_[0];
-    state_[3] ^= state_[1];
-    state_[1] ^= state_[2];
-    state_[0] ^= state_[3];
-    state_[2] ^= t;
-    state_[3] = rotl(state_[3], 45);
-    return result;
-  }
-  // Uniform in [-1, 1).
-  double uniform() { return static_cast<double>(next() >> 11) * 0x1p-52 - 1.0; }
-
- private:
-  static std::uint64_t rotl(std::uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
-  std::uint64_t state_[4];
-};
-
-std::uint64_t fnv1a(std::string_view text) {
-  std::uint64_t h = 0xcbf29ce484222325ull;
-  for (unsigned char c : text) h = (h ^ c) * 0x100000001b3ull;
-  return h;
-}
-
-Rng rng_for(std::uint64_t seed, std::string_view name, std::uint64_t stream) {
-  return Rng(seed * 0x2545F4914F6CDD1Dull ^ fnv1a(name) ^ (stream * 0x9E3779B97F4A7C15ull));
-}
-
 struct Widths {
   std::uint64_t hidden, context, ff, vl_ff, out, timestep, positions;
   explicit Widths(std::uint64_t d)
       : hidden(1536 / d), context(2048 / d), ff(6144 / d), vl_ff(8192 / d), out(1024 / d), timestep(256 / d), positions(1024 / d) {}
 };
 
-bool ends_with(std::string_view s, std::string_view suffix) {
-  return s.size() >= suffix.size() && s.substr(s.size() - suffix.size()) == suffix;
-}
 
 // Initial value of a base tensor element: the scale mimics a trained network's statistics.
 double base_scale(const SynthTensor& t) {
@@ -185,13 +147,6 @@ std::vector<std::byte> f32_bytes(const RowMajor& m) {
   return out;
 }
 
-bool is_cross_attention_kv(const std::string& module) {
-  // action_head.model.transformer_blocks.<even>.attn1.to_{k,v}
-  const std::string prefix = "action_head.model.transformer_blocks.";
-  if (module.rfind(prefix, 0) != 0) return false;
-  const std::size_t block = std::stoul(module.substr(prefix.size()));
-  return block % 2 == 0 && (ends_with(module, "attn1.to_k") || ends_with(module, "attn1.to_v"));
-}
 
 void write_expert(const std::string& dir, std::size_t expert, std::uint64_t divisor, const SynthOptions& options,
                   const std::string& metadata) {
@@ -256,6 +211,8 @@ bool SynthOptions::is_valid(std::string* error) const {
   if (!std::isfinite(alpha) || alpha <= 0) return fail("--alpha = " + std::to_string(alpha) + ", violated constraint: alpha > 0");
   if (base_dtype != Dtype::kF32 && base_dtype != Dtype::kBF16)
     return fail("--base-dtype = " + std::string(dtype_name(base_dtype)) + ", violated constraint: f32 or bf16");
+  if (calib_tokens > 100000)
+    return fail("--calib = " + std::to_string(calib_tokens) + ", violated constraint: at most 100000 tokens per expert and module");
   if (out_dir.empty()) return fail("--out = \"\", violated constraint: an output folder is required");
   return true;
 }
@@ -359,14 +316,17 @@ SynthReport synthesize(const SynthOptions& options) {
   const std::string metadata = metadata_json(options.seed);
   write_text_file(stage.path_for(std::string("base/") + std::string(kGr00tMetadataPath)), metadata);
   for (std::size_t e = 0; e < options.experts; ++e) {
-    char name[32];
-    std::snprintf(name, sizeof name, "expert-%02zu", e);
+    const std::string name = detail::synth_expert_name(e);
     const std::string dir = fs::path(stage.path_for(std::string("experts/") + name + "/x")).parent_path().string();
     write_expert(dir, e, divisor, options, metadata);
     report.expert_dirs.push_back((fs::path(options.out_dir) / "experts" / name).string());
   }
   report.base_dir = (fs::path(options.out_dir) / "base").string();
   report.adapted_modules = gr00t_adapted_modules(options.layout).size();
+  if (options.calib_tokens > 0) {
+    detail::write_synth_calibration(stage.path_for("calib.safetensors"), divisor, options);
+    report.calib_file = (fs::path(options.out_dir) / "calib.safetensors").string();
+  }
   stage.commit();
   return report;
 }

@@ -6,6 +6,7 @@
 //   iso-c    dW = lambda * ISO-C(M_1..M_K)
 //   iso-cts  dW = lambda * ISO-CTS(M_1..M_K; --common-fraction)
 //   tsv      dW = lambda * TSV(M_1..M_K)
+//   ssr      dW = lambda * B_c R A_c, R = Q_bar (G_bar + ridge I)^-1 from calibration data (ssr.h)
 // (nonlinear_operators.h has the definitions.) M_t are the Core Space cores by default
 // (space = core), or the dense updates dW_t with space = weight, which is what the original
 // papers and mergekit/PEFT do. WA and TA are linear and exact in both spaces. An expert that
@@ -29,7 +30,7 @@
 
 namespace pwmerge {
 
-enum class MergeMethod { kWA, kTA, kTIES, kISOC, kISOCTS, kTSV };
+enum class MergeMethod { kWA, kTA, kTIES, kISOC, kISOCTS, kTSV, kSSR };
 enum class MergeSpace { kCore, kWeight };
 
 const char* method_name(MergeMethod method);
@@ -47,6 +48,9 @@ struct MergeOptions {
   double density = 0.2;            // ties: fraction of entries kept per expert, in (0, 1]
   SignMethod sign_method = SignMethod::kMass;  // ties
   double common_fraction = 0.8;    // iso-cts: share of the common subspace, in (0, 1]
+  // ssr: ridge on the token-normalised correlation G/N, > 0 (the official code's default). A
+  // zero ridge leaves G_bar singular whenever experts share directions, so it is refused.
+  double ridge = 1e-4;
 
   bool is_valid(std::size_t expert_count, std::string* error) const;
 };

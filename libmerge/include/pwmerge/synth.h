@@ -19,6 +19,14 @@
 // key/value projections (even DiT blocks, attn1.to_k / attn1.to_v) lie in its task subspace
 // (plus 5% isotropic noise); every other factor is uniform noise of matching scale.
 // Everything is deterministic for a seed (a portable xoshiro256** generator, no libm calls).
+//
+// Calibration inputs (calib_tokens > 0, SSR-Merge): OUT/calib.safetensors holds, for every
+// adapted module and every expert, calib.<module>.<expert> [calib_tokens, d_in] in the base
+// dtype (formats/calibration.h), drawn consistently with the task structure. Where the input
+// is the vision-language context (cross-attention to_k / to_v, VL self-attention to_q / to_k /
+// to_v), expert t's tokens lie in its task subspace; every other layer's tokens lie in an
+// 8-dimensional subspace drawn per (module, expert). Both get isotropic noise of about 9% of
+// the energy, so each expert's states occupy their own region of every layer's input space.
 #pragma once
 
 #include <pwmerge/formats/dtype.h>
@@ -43,6 +51,7 @@ struct SynthOptions {
   std::uint64_t seed = 0;
   std::string out_dir;
   bool force = false;
+  std::uint64_t calib_tokens = 0;  // tokens per expert and module in OUT/calib.safetensors; 0 = none
 
   bool is_valid(std::string* error) const;
 };
@@ -66,6 +75,7 @@ struct SynthReport {
   std::vector<std::string> expert_dirs;
   std::uint64_t base_tensor_bytes = 0;
   std::size_t adapted_modules = 0;
+  std::string calib_file;  // empty without calib_tokens
 };
 
 SynthReport synthesize(const SynthOptions& options);

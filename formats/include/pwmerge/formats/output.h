@@ -60,6 +60,12 @@ std::string write_text_file_hashed(const std::string& path, std::string_view tex
 // filesystem supports it), then fsyncs the copy.
 void copy_file_verbatim(const std::string& source, const std::string& destination);
 
+// A hidden sibling path for staging a single output file ("DIR/.NAME.pwmerge-tmp-PID").
+std::string staging_path_for(const std::string& destination);
+// Renames a finished (fsynced) staged file onto `destination` and fsyncs the folder: without
+// `overwrite` an existing destination is refused (kUsage) and left alone.
+void rename_into_place(const std::string& staged, const std::string& destination, bool overwrite);
+
 class StagedDirectory {
  public:
   StagedDirectory(std::string destination, bool overwrite);

@@ -1,0 +1,111 @@
+// SSR-Merge: the statistics accumulator, the router solve and the update of one module.
+#include <pwmerge/ssr.h>
+
+#include <pwmerge/error.h>
+
+#include "gemm.h"
+#include "ssr_blocks.h"
+
+#include <cmath>
+
+namespace pwmerge {
+
+std::vector<Eigen::Index> detail::block_ranks(const BankModule& module) {
+  std::vector<Eigen::Index> ranks;
+  for (const auto& e : module.entries) ranks.push_back(static_cast<Eigen::Index>(e.lora->rank()));
+  return ranks;
+}
+
+SsrAccumulator::SsrAccumulator(Eigen::MatrixXd a_c, std::vector<Eigen::Index> block_ranks)
+    : a_c_(std::move(a_c)), ranks_(std::move(block_ranks)), block_tokens_(ranks_.size(), 0) {
+  Eigen::Index at = 0;
+  for (const auto r : ranks_) {
+    offsets_.push_back(at);
+    at += r;
+  }
+  PWM_ASSERT(at == a_c_.rows());
+  stats_.g = Eigen::MatrixXd::Zero(at, at);
+  stats_.q = Eigen::MatrixXd::Zero(at, at);
+}
+
+void SsrAccumulator::add(std::size_t block, const Eigen::Ref<const RowMatrixXd>& x) {
+  PWM_ASSERT(block < ranks_.size() && x.cols() == a_c_.cols());
+  if (x.rows() == 0) return;
+  // One GEMM per chunk: row t of Z^T is z_t = A_c x_t. G and Q are then two small products.
+  const Eigen::MatrixXd zt = x * a_c_.transpose();
+  stats_.g.noalias() += zt.transpose() * zt;
+  const Eigen::Index o = offsets_[block], r = ranks_[block];
+  stats_.q.middleRows(o, r).noalias() += zt.middleCols(o, r).transpose() * zt;
+  stats_.tokens += static_cast<std::uint64_t>(x.rows());
+  block_tokens_[block] += static_cast<std::uint64_t>(x.rows());
+}
+
+Eigen::MatrixXd ssr_router(const SsrModuleStats& stats, double ridge, const std::string& module) {
+  PWM_ASSERT(stats.tokens > 0 && stats.g.rows() == stats.q.rows());
+  const double n = static_cast<double>(stats.tokens);
+  Eigen::MatrixXd g_bar = stats.g / n;
+  g_bar.diagonal().array() += ridge;
+  const Eigen::LLT<Eigen::MatrixXd> llt(g_bar);
+  if (llt.info() != Eigen::Success)
+    throw_tensor_error(ErrorCategory::kNumeric, "", module,
+                       "SSR: G/N + ridge*I is not positive definite (ridge = " + std::to_string(ridge) + ", N = " + std::to_string(stats.tokens) +
+                           "); raise --ridge");
+  // R = Q_bar G_bar^-1, i.e. G_bar R^T = Q_bar^T since G_bar is symmetric (the code's solve(G_bar, Q_bar^T)^T).
+  Eigen::MatrixXd r = llt.solve((stats.q / n).transpose()).transpose();
+  if (!r.allFinite())
+    throw_tensor_error(ErrorCategory::kNumeric, "", module, "SSR: the router R has non-finite entries; raise --ridge");
+  return r;
+}
+
+double ssr_relative_output_error(const SsrModuleStats& stats, const Eigen::MatrixXd& b_c, const Eigen::MatrixXd& m,
+                                 const std::vector<Eigen::Index>& block_ranks, double* target_energy) {
+  // With C = B_c^T B_c and S the block diagonal of Q (block k: H_k H_k^T):
+  //   sum_k ||B_k H_k||^2 = tr(S C),   error = tr(S C) - 2 tr(M Q^T C) + tr(M G M^T C).
+  const Eigen::MatrixXd c = b_c.transpose() * b_c;
+  double target = 0;
+  Eigen::Index at = 0;
+  for (const auto r : block_ranks) {
+    target += stats.q.block(at, at, r, r).cwiseProduct(c.block(at, at, r, r).transpose()).sum();
+    at += r;
+  }
+  const double cross = (m * stats.q.transpose()).cwiseProduct(c.transpose()).sum();
+  const double quad = (m * stats.g * m.transpose()).cwiseProduct(c.transpose()).sum();
+  if (target_energy) *target_energy = target;
+  const double error = std::max(0.0, target - 2 * cross + quad);  // rounding can make it slightly negative
+  return target > 0 ? std::sqrt(error / target) : 0.0;
+}
+
+UpdateProvider ssr_merge_update(const ExpertBank& bank, const SsrStatistics& stats, const MergeOptions& options) {
+  std::string error;
+  if (!options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
+  PWM_ASSERT(options.method == MergeMethod::kSSR);
+  detail::use_single_threaded_blas();
+  const double ridge = options.ridge;
+  return [&bank, &stats, ridge](const BankModule& module) {
+    ModuleUpdate out;
+    // B_c and A_c, scale folded, in expert order: the task-arithmetic factors SSR reweights.
+    LowRankUpdate stacked = weighted_factor_sum(bank, module, std::vector<double>(bank.size(), 1.0));
+    const auto found = stats.modules.find(module.module);
+    if (module.entries.size() < 2 || found == stats.modules.end()) {
+      out.low_rank = std::move(stacked);
+      out.diagnostics = {{"router", module.entries.size() < 2 ? "single expert: passed through" : "identity: no calibration tokens"},
+                         {"tokens", 0}};
+      return out;
+    }
+    const SsrModuleStats& s = found->second;
+    const std::vector<Eigen::Index> ranks = detail::block_ranks(module);
+    const Eigen::MatrixXd router = ssr_router(s, ridge, module.module);
+    const Eigen::Index r = router.rows();
+    const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(r, r);
+    double target = 0;
+    const Json errors = {{"ssr", ssr_relative_output_error(s, stacked.b, router, ranks, &target)},
+                         {"ta", ssr_relative_output_error(s, stacked.b, identity, ranks)},
+                         {"wa", ssr_relative_output_error(s, stacked.b, identity / static_cast<double>(bank.size()), ranks)}};
+    out.low_rank.b = stacked.b * router;
+    out.low_rank.a = std::move(stacked.a);
+    out.diagnostics = {{"router", "ssr"}, {"tokens", s.tokens}, {"relative_output_error", errors}, {"target_energy", target}};
+    return out;
+  };
+}
+
+}  // namespace pwmerge
