@@ -9,6 +9,7 @@
 #include <pwmerge/low_rank.h>
 #include <pwmerge/nonlinear_operators.h>
 #include <pwmerge/operators.h>
+#include <pwmerge/ssr.h>
 
 #include <benchmark/benchmark.h>
 
@@ -190,5 +191,42 @@ void BM_NonlinearWeightSpace(benchmark::State& state) {
   state.SetLabel(kMethodNames[method]);
 }
 BENCHMARK(BM_NonlinearWeightSpace)->ArgName("method")->DenseRange(0, 3)->Unit(benchmark::kMillisecond)->Iterations(1);
+
+// SSR-Merge per module, 18 rank-8 experts (R = 144). Accumulation: one chunk of calibration
+// tokens (as `calib reduce` streams them, kSsrChunkBytes of doubles) through Z^T = X A_c^T, G
+// and Q; items/s is tokens per second, so a module's reduce time is its tokens / that rate.
+// Solve: R = Q_bar G_bar^-1 by Cholesky and the merged factor B_c R (m x 144).
+extern "C" void openblas_set_num_threads(int);
+
+void BM_SsrAccumulate(benchmark::State& state) {
+  openblas_set_num_threads(1);  // one compiler worker
+  const Eigen::Index n = state.range(0);
+  const Eigen::Index rows = static_cast<Eigen::Index>(pwmerge::kSsrChunkBytes / (sizeof(double) * static_cast<std::size_t>(n)));
+  pwmerge::SsrAccumulator acc(0.01 * random_matrix(kExperts * kRank, n, 3), std::vector<Eigen::Index>(kExperts, kRank));
+  const pwmerge::RowMatrixXd chunk = random_matrix(rows, n, 4);
+  std::size_t block = 0;
+  for (auto _ : state) {
+    acc.add(block, chunk);
+    block = (block + 1) % kExperts;
+  }
+  benchmark::DoNotOptimize(acc.stats().g.data());
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()) * rows);
+  state.counters["chunk_tokens"] = static_cast<double>(rows);
+}
+BENCHMARK(BM_SsrAccumulate)->ArgName("n")->Arg(1536)->Arg(2048)->Arg(6144)->Arg(8192)->Unit(benchmark::kMillisecond);
+
+void BM_SsrSolve(benchmark::State& state) {
+  openblas_set_num_threads(1);
+  const Eigen::Index m = state.range(0), n = 1536, r = kExperts * kRank;
+  pwmerge::SsrAccumulator acc(0.01 * random_matrix(r, n, 5), std::vector<Eigen::Index>(kExperts, kRank));
+  for (int k = 0; k < kExperts; ++k) acc.add(static_cast<std::size_t>(k), random_matrix(200, n, 6 + static_cast<std::uint64_t>(k)));
+  const Eigen::MatrixXd b_c = 0.01 * random_matrix(m, r, 30);
+  for (auto _ : state) {
+    const Eigen::MatrixXd router = pwmerge::ssr_router(acc.stats(), 1e-4, "bench");
+    Eigen::MatrixXd b = b_c * router;
+    benchmark::DoNotOptimize(b.data());
+  }
+}
+BENCHMARK(BM_SsrSolve)->ArgName("m")->Arg(1536)->Arg(2048)->Arg(6144)->Unit(benchmark::kMillisecond);
 
 BENCHMARK_MAIN();

@@ -62,6 +62,8 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
   if (!(density > 0 && density <= 1)) return fail("--density = " + number_text(density) + ", violated constraint: 0 < density <= 1");
   if (!(common_fraction > 0 && common_fraction <= 1))
     return fail("--common-fraction = " + number_text(common_fraction) + ", violated constraint: 0 < common-fraction <= 1");
+  if (method == MergeMethod::kSSR && space == MergeSpace::kWeight)
+    return fail("--space weight given with method ssr, violated constraint: ssr reweights the stacked factors (no weight-space variant)");
   if (!(ridge > 0) || !std::isfinite(ridge)) return fail("--ridge = " + number_text(ridge) + ", violated constraint: 0 < ridge, finite");
   if (!weights.empty()) {
     if (!is_linear(method))

@@ -104,8 +104,8 @@ SsrStatistics reduce_calibration(const ExpertBank& bank, const std::vector<std::
     for (std::size_t i = 0; i < module.entries.size(); ++i) {
       const bool seen = std::any_of(list.begin(), list.end(), [&](const RawSource& s) { return s.block == i; });
       if (!seen)
-        throw_tensor_error(ErrorCategory::kUsage, raw_files.front(), std::string(kCalibRawPrefix) + name + "." + schema.experts[module.entries[i].expert],
-                           "zero tokens: module " + name + " has calibration inputs for other experts but none for expert " +
+        throw_tensor_error(ErrorCategory::kUsage, "", std::string(kCalibRawPrefix) + name + "." + schema.experts[module.entries[i].expert],
+                           "zero tokens: the raw files hold inputs of " + name + " for other experts but none for expert " +
                                schema.experts[module.entries[i].expert] + " (SSR would drop its update there)");
     }
   }

@@ -207,7 +207,9 @@ TEST_F(CliSsr, FlagsAreCheckedBeforeAnyWork) {
                                          {"--method wa --calib " + stats(), "--calib"},
                                          {"--method wa --ridge 0.1", "--ridge"},
                                          {"--method ssr --ridge 0 --calib " + stats(), "--ridge"},
-                                         {"--method ssr --ridge -1 --calib " + stats(), "--ridge"}}) {
+                                         {"--method ssr --ridge -1 --calib " + stats(), "--ridge"},
+                                         {"--method ssr --space weight --calib " + stats(), "--space"},
+                                         {"--method ssr --weights 1,1,2 --calib " + stats(), "--weights"}}) {
     std::string err;
     EXPECT_EQ(run_cli(static_cmd(c.args, t / "out"), nullptr, &err), 2) << c.args;
     EXPECT_NE(err.find(c.needle), std::string::npos) << c.args << ": " << err;
