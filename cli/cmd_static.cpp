@@ -7,9 +7,7 @@
 #include <pwmerge/ssr.h>
 #include <pwmerge/static_merge.h>
 
-#include <cmath>
 #include <cstdio>
-#include <map>
 #include <filesystem>
 #include <optional>
 
@@ -40,25 +38,6 @@ struct StaticArgs {
   double ridge = 1e-4;
   bool ridge_given = false;
 };
-
-// What the summary says about an SSR merge: modules that fell back to R = I and the relative
-// output error on the calibration data of ssr, ta and wa, aggregated over modules by energy.
-Json ssr_summary(const CompileReport& report) {
-  Json fallback = Json::array();
-  double target = 0;
-  std::map<std::string, double> error_energy;
-  for (const auto& m : report.modules) {
-    const Json& d = m.diagnostics;
-    if (d.value("router", "") == "identity: no calibration tokens") fallback.push_back(m.module);
-    if (!d.contains("relative_output_error")) continue;
-    const double t = d["target_energy"].get<double>();
-    target += t;
-    for (const auto& [method, e] : d["relative_output_error"].items()) error_energy[method] += e.get<double>() * e.get<double>() * t;
-  }
-  Json errors = Json::object();
-  for (const auto& [method, e] : error_energy) errors[method] = target > 0 ? std::sqrt(e / target) : 0.0;
-  return {{"modules_without_tokens", fallback}, {"relative_output_error", errors}};
-}
 
 int run_static(const StaticArgs& args) {
   Stopwatch clock;
@@ -153,7 +132,7 @@ int run_static(const StaticArgs& args) {
   }
   const ResourceUse use = clock.use();
   if (merge.method == MergeMethod::kSSR) {
-    const Json summary = ssr_summary(report);
+    const Json summary = ssr_summary(report.modules);
     if (!summary["modules_without_tokens"].empty())
       log_line(std::to_string(summary["modules_without_tokens"].size()) + " modules had no calibration tokens: R = I (task arithmetic) there");
     const Json& e = summary["relative_output_error"];
@@ -172,7 +151,7 @@ int run_static(const StaticArgs& args) {
                 {"outputs", report.to_json()},
                 {"timings", {{"load_s", load_s}, {"compile_s", use.wall_s - load_s}, {"total_s", use.wall_s}, {"cpu_s", use.cpu_s}}},
                 {"peak_rss_bytes", use.peak_rss_bytes}};
-    if (merge.method == MergeMethod::kSSR) out["ssr"] = ssr_summary(report);
+    if (merge.method == MergeMethod::kSSR) out["ssr"] = ssr_summary(report.modules);
     std::printf("%s\n", out.dump(2).c_str());
   } else {
     std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.out.c_str(),

@@ -9,6 +9,9 @@
 #include <cmath>
 
 namespace pwmerge {
+namespace {
+constexpr const char* kRouterIdentity = "identity: no calibration tokens";
+}  // namespace
 
 std::vector<Eigen::Index> detail::block_ranks(const BankModule& module) {
   std::vector<Eigen::Index> ranks;
@@ -88,7 +91,7 @@ UpdateProvider ssr_merge_update(const ExpertBank& bank, const SsrStatistics& sta
     const auto found = stats.modules.find(module.module);
     if (module.entries.size() < 2 || found == stats.modules.end()) {
       out.low_rank = std::move(stacked);
-      out.diagnostics = {{"router", module.entries.size() < 2 ? "single expert: passed through" : "identity: no calibration tokens"},
+      out.diagnostics = {{"router", module.entries.size() < 2 ? "single expert: passed through" : kRouterIdentity},
                          {"tokens", 0}};
       return out;
     }
@@ -106,6 +109,23 @@ UpdateProvider ssr_merge_update(const ExpertBank& bank, const SsrStatistics& sta
     out.diagnostics = {{"router", "ssr"}, {"tokens", s.tokens}, {"relative_output_error", errors}, {"target_energy", target}};
     return out;
   };
+}
+
+Json ssr_summary(const std::vector<ModuleReport>& modules) {
+  Json fallback = Json::array();
+  double target = 0;
+  std::map<std::string, double> error_energy;
+  for (const auto& m : modules) {
+    const Json& d = m.diagnostics;
+    if (d.value("router", "") == kRouterIdentity) fallback.push_back(m.module);
+    if (!d.contains("relative_output_error")) continue;
+    const double t = d["target_energy"].get<double>();
+    target += t;
+    for (const auto& [method, e] : d["relative_output_error"].items()) error_energy[method] += e.get<double>() * e.get<double>() * t;
+  }
+  Json errors = Json::object();
+  for (const auto& [method, e] : error_energy) errors[method] = target > 0 ? std::sqrt(e / target) : 0.0;
+  return {{"modules_without_tokens", fallback}, {"relative_output_error", errors}};
 }
 
 }  // namespace pwmerge

@@ -29,6 +29,7 @@
 #pragma once
 
 #include <pwmerge/bank.h>
+#include <pwmerge/compiler.h>
 #include <pwmerge/formats/calibration.h>
 #include <pwmerge/formats/json.h>
 #include <pwmerge/operators.h>
@@ -103,6 +104,12 @@ double ssr_relative_output_error(const SsrModuleStats& stats, const Eigen::Matri
 // The SSR update of every module (options.method == kSSR, validated). Diagnostics per module:
 // tokens, "router" ("ssr" | "identity: no calibration tokens" | "single expert: passed through")
 // and the relative output error on the calibration data of ssr, ta and wa at lambda 1.
+// `stats` must outlive the provider.
 UpdateProvider ssr_merge_update(const ExpertBank& bank, const SsrStatistics& stats, const MergeOptions& options);
+
+// What a summary says about an SSR compile, from its module reports: "modules_without_tokens"
+// (those that fell back to R = I) and "relative_output_error" of ssr, ta and wa over all
+// modules (each module's error weighted by its target energy).
+Json ssr_summary(const std::vector<ModuleReport>& modules);
 
 }  // namespace pwmerge
