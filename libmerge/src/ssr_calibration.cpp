@@ -11,6 +11,7 @@
 #include "ssr_blocks.h"
 #include "thread_pool.h"
 
+#include <atomic>
 #include <cstring>
 #include <filesystem>
 #include <future>
@@ -114,16 +115,27 @@ SsrStatistics reduce_calibration(const ExpertBank& bank, const std::vector<std::
   stats.experts = schema.experts;
   stats.expert_sha256 = expert_digests(bank);
   detail::use_single_threaded_blas();
+  // On an error or an interrupt (thrown by `progress`) the queued modules are skipped, so the
+  // pool's destructor does not first finish the whole reduction. Declared before the pool: the
+  // workers read it until the pool is destroyed.
+  std::atomic<bool> cancelled{false};
   detail::ThreadPool pool(worker_count(threads));
   std::vector<std::pair<std::string, std::future<SsrModuleStats>>> jobs;
   for (const auto& [name, list] : sources) {
     const BankModule* module = &module_named(bank, name);
     const std::vector<RawSource>* l = &list;
-    jobs.emplace_back(name, pool.submit([&bank, module, l] { return accumulate_module(bank, *module, *l); }));
+    jobs.emplace_back(name, pool.submit([&bank, &cancelled, module, l] {
+                        return cancelled ? SsrModuleStats{} : accumulate_module(bank, *module, *l);
+                      }));
   }
-  for (std::size_t i = 0; i < jobs.size(); ++i) {
-    stats.modules.emplace(jobs[i].first, jobs[i].second.get());
-    if (progress) progress(i + 1, jobs.size());
+  try {
+    for (std::size_t i = 0; i < jobs.size(); ++i) {
+      stats.modules.emplace(jobs[i].first, jobs[i].second.get());
+      if (progress) progress(i + 1, jobs.size());
+    }
+  } catch (...) {
+    cancelled = true;
+    throw;
   }
   return stats;
 }
