@@ -276,6 +276,30 @@ TEST_F(SsrTest, PermutingTheExpertOrderLeavesTheUpdateUnchanged) {
   EXPECT_GT((df - task_arithmetic()).norm(), 1e-3 * df.norm()) << "a non-trivial router";
 }
 
+TEST_F(SsrTest, AGaugeChangeOfAnExpertsFactorsLeavesTheUpdateUnchangedAsRidgeVanishes) {
+  // A_k -> S A_k, B_k -> B_k S^-1 is the same expert; R -> D R D^-1 (oracle 5).
+  const Eigen::MatrixXd s = (Eigen::MatrixXd(2, 2) << 2.0, 0.5, -0.25, 1.5).finished();
+  std::vector<Eigen::MatrixXd> a, b, a2, b2;
+  for (int t = 0; t < 3; ++t) {
+    a.push_back(random_matrix(2, kIn, 110 + t));
+    b.push_back(random_matrix(kOut, 2, 120 + t));
+    a2.push_back(t == 1 ? Eigen::MatrixXd(s * a.back()) : a.back());
+    b2.push_back(t == 1 ? Eigen::MatrixXd(b.back() * s.inverse()) : b.back());
+  }
+  write_bank(a, b);
+  const auto x = random_inputs(30, 130);
+  const ExpertBank one = bank();
+  const Eigen::MatrixXd d1 = dense(ssr_merge_update(one, reduce_calibration(one, {write_raw(x)}, 1), ssr_options(1e-10))(module(one, "blk.q")));
+  folders_.clear(), a_.clear(), b_.clear();
+  fs::remove_all(dir_ / "experts");
+  write_bank(a2, b2);
+  const ExpertBank two = bank();
+  const Eigen::MatrixXd d2 = dense(ssr_merge_update(two, reduce_calibration(two, {write_raw(x, "x2.safetensors")}, 1), ssr_options(1e-10))(module(two, "blk.q")));
+  // The stored factors are f32-rounded, so the two banks agree to float precision only.
+  EXPECT_LT((d1 - d2).norm(), 1e-5 * d1.norm());
+  EXPECT_GT((d1 - task_arithmetic()).norm(), 1e-3 * d1.norm()) << "a non-trivial router";
+}
+
 TEST_F(SsrTest, StatisticsFilesRoundTripDeterministicallyAndAreBoundToTheBank) {
   write_random_bank();
   const std::string raw = write_raw(random_inputs(20, 95));
