@@ -15,6 +15,7 @@
 #include <cstring>
 #include <filesystem>
 #include <future>
+#include <set>
 #include <thread>
 
 namespace pwmerge {
@@ -77,7 +78,12 @@ SsrStatistics reduce_calibration(const ExpertBank& bank, const std::vector<std::
                                  const SsrProgress& progress) {
   const CalibrationSchema schema = calibration_schema(bank);
   std::vector<CalibrationFile> files;
+  // Rows of several files add up, so a file given twice would count its tokens twice.
+  std::set<std::string> seen;
   for (const auto& path : raw_files) {
+    std::error_code ec;
+    if (!seen.insert(fs::weakly_canonical(path, ec).string()).second)
+      throw_error(ErrorCategory::kUsage, path, "raw calibration file listed twice (its tokens would count twice)");
     files.push_back(CalibrationFile::open(path, schema));
     if (files.back().kind() != CalibrationKind::kRaw)
       throw_error(ErrorCategory::kUsage, path, "holds statistics (ssr.*), not raw inputs (calib.*): it is already reduced");

@@ -220,6 +220,8 @@ TEST_F(CliSsr, FlagsAreCheckedBeforeAnyWork) {
   EXPECT_NE(err.find("--force"), std::string::npos) << err;
   EXPECT_NE(run_cli("calib reduce --experts-dir " + experts() + " --raw " + stats() + " --out " + (t / "s.safetensors"), nullptr, &err), 0);
   EXPECT_NE(err.find("already reduced"), std::string::npos) << err;
+  EXPECT_EQ(run_cli("calib reduce --experts-dir " + experts() + " --raw " + raw() + " " + raw() + " --out " + (t / "s.safetensors"), nullptr, &err), 2);
+  EXPECT_NE(err.find("listed twice"), std::string::npos) << err;
   EXPECT_FALSE(fs::exists(t / "s.safetensors"));
   std::string help;
   EXPECT_EQ(run_cli("static --help", &help), 0);
