@@ -4,6 +4,8 @@
 
 #include <pwmerge/compiler.h>
 #include <pwmerge/interface.h>
+#include <pwmerge/formats/sha256.h>
+#include <pwmerge/ssr.h>
 #include <pwmerge/static_merge.h>
 
 #include <cstdio>
@@ -23,6 +25,9 @@ struct StaticArgs {
   double common_fraction = 0.8;
   std::string weights;
   bool json = false;
+  std::string calib;
+  double ridge = 1e-4;
+  bool ridge_given = false;
 };
 
 int run_static(const StaticArgs& args) {
@@ -34,6 +39,10 @@ int run_static(const StaticArgs& args) {
   merge.density = args.density;
   merge.sign_method = args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;
   merge.common_fraction = args.common_fraction;
+  merge.ridge = args.ridge;
+  if (merge.method == MergeMethod::kSSR && args.calib.empty()) throw UsageError("--method ssr needs calibration data: --calib FILE");
+  if (merge.method != MergeMethod::kSSR && !args.calib.empty()) throw UsageError("--calib applies to --method ssr only");
+  if (merge.method != MergeMethod::kSSR && args.ridge_given) throw UsageError("--ridge applies to --method ssr only");
   if (!args.weights.empty()) merge.weights = parse_number_list(args.weights, "--weights");
 
   const CompileOptions compile_options = compile_options_from(args.output, !args.bank.base.empty());
@@ -48,11 +57,28 @@ int run_static(const StaticArgs& args) {
   const double load_s = clock.seconds();
   request.bank = &bank;
   request.base = in.base_ptr();
-  request.update = static_merge_update(bank, merge);
+  SsrStatistics ssr_stats;
+  if (merge.method == MergeMethod::kSSR) {
+    CalibrationKind kind = CalibrationKind::kRaw;
+    {
+      ProgressBar bar("calibration modules");
+      ssr_stats = load_calibration(bank, args.calib, compile_options.threads, &kind, [&bar](std::size_t done, std::size_t total) {
+        throw_if_interrupted();
+        bar.update(done, total);
+      });
+    }
+    request.update = ssr_merge_update(bank, ssr_stats, merge);
+    request.merge_record = static_merge_record(bank, merge);
+    request.merge_record["calibration"] = {{"file", std::filesystem::path(args.calib).filename().string()},
+                                           {"kind", calibration_kind_name(kind)},
+                                           {"sha256", sha256_file(args.calib)}};
+  } else {
+    request.update = static_merge_update(bank, merge);
+    request.merge_record = static_merge_record(bank, merge);
+  }
   request.lambdas = merge.lambdas;
   // Nonlinear weight-space updates are dense m x n: one module per worker bounds the memory.
   if (merge.space == MergeSpace::kWeight && !is_linear(merge.method)) request.modules_in_flight = compile_options.resolved_threads();
-  request.merge_record = static_merge_record(bank, merge);
   Json parameters = request.merge_record;
   parameters["lambda"] = merge.lambdas.size() == 1 ? Json(merge.lambdas.front()) : Json(merge.lambdas);
   log_line("merging " + std::to_string(bank.modules().size()) + " modules of " + std::to_string(bank.size()) + " experts with " +
@@ -66,6 +92,15 @@ int run_static(const StaticArgs& args) {
     });
   }
   const ResourceUse use = clock.use();
+  if (merge.method == MergeMethod::kSSR) {
+    const Json summary = ssr_summary(report.modules);
+    if (!summary["modules_without_tokens"].empty())
+      log_line(std::to_string(summary["modules_without_tokens"].size()) + " modules had no calibration tokens: R = I (task arithmetic) there");
+    const Json& e = summary["relative_output_error"];
+    if (e.contains("ssr"))
+      log_line("relative output error on the calibration data (lambda 1): ssr " + std::to_string(e["ssr"].get<double>()) + ", ta " +
+               std::to_string(e["ta"].get<double>()) + ", wa " + std::to_string(e["wa"].get<double>()));
+  }
   if (args.json) {
     Json experts = Json::array();
     for (std::size_t i = 0; i < bank.size(); ++i)
@@ -77,6 +112,7 @@ int run_static(const StaticArgs& args) {
                 {"outputs", report.to_json()},
                 {"timings", {{"load_s", load_s}, {"compile_s", use.wall_s - load_s}, {"total_s", use.wall_s}, {"cpu_s", use.cpu_s}}},
                 {"peak_rss_bytes", use.peak_rss_bytes}};
+    if (merge.method == MergeMethod::kSSR) out["ssr"] = ssr_summary(report.modules);
     std::printf("%s\n", out.dump(2).c_str());
   } else {
     std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.output.out.c_str(),
@@ -93,8 +129,12 @@ Command add_static(CLI::App& app) {
   auto args = std::make_shared<StaticArgs>();
   cmd->add_option("--method", args->method,
                   "wa: weighted average; ta: task arithmetic; ties: trim, elect sign, disjoint mean; iso-c: isotropic "
-                  "spectrum; iso-cts: common + task-specific subspaces; tsv: task singular vectors")
-      ->check(CLI::IsMember({"wa", "ta", "ties", "iso-c", "iso-cts", "tsv"}))->capture_default_str();
+                  "spectrum; iso-cts: common + task-specific subspaces; tsv: task singular vectors; ssr: SSR-Merge, a ridge regression on "
+                  "calibration inputs (needs --calib)")
+      ->check(CLI::IsMember({"wa", "ta", "ties", "iso-c", "iso-cts", "tsv", "ssr"}))->capture_default_str();
+  cmd->add_option("--calib", args->calib,
+                  "ssr: calibration file, raw inputs (calib.<module>.<expert>) or statistics from `pwmerge calib reduce`");
+  auto* ridge = cmd->add_option("--ridge", args->ridge, "ssr: ridge on the token-normalised correlation G/N, > 0")->capture_default_str();
   cmd->add_option("--space", args->space, "core: merge the Core Space cores (exact, fast); weight: merge the dense updates as the original papers do")
       ->check(CLI::IsMember({"core", "weight"}))->capture_default_str();
   cmd->add_option("--density", args->density, "ties: fraction of entries kept per expert, in (0, 1]")
@@ -111,7 +151,10 @@ Command add_static(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--weights", args->weights, "Per-expert weights w1,w2,... in expert order (default all 1)");
   cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
-  return {cmd, [args] { return run_static(*args); }};
+  return {cmd, [args, ridge] {
+            args->ridge_given = ridge->count() > 0;
+            return run_static(*args);
+          }};
 }
 
 }  // namespace pwmerge::cli

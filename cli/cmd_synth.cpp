@@ -25,6 +25,9 @@ Command add_synth(CLI::App& app) {
   cmd->add_option("--contexts", options->contexts,
                   "Also write N routing episodes drawn from the task structure to OUT/contexts.safetensors (context, mask, labels)")
       ->capture_default_str();
+  cmd->add_option("--calib", options->calib_tokens,
+                  "Also write OUT/calib.safetensors: this many calibration tokens per expert and adapted module (SSR-Merge; 0 = none)")
+      ->capture_default_str();
   cmd->add_option("--out", options->out_dir, "Output folder (base/ and experts/ inside)")->required();
   cmd->add_flag("--force", options->force, "Replace an existing output folder");
   cmd->add_flag("--json", *json, "Print a JSON summary on stdout");
@@ -40,6 +43,7 @@ Command add_synth(CLI::App& app) {
                           {"experts", report.expert_dirs}, {"adapted_modules", report.adapted_modules},
                           {"base_tensor_bytes", report.base_tensor_bytes},
                           {"contexts", report.contexts_file.empty() ? Json(nullptr) : Json(report.contexts_file)},
+                          {"calib", report.calib_file.empty() ? Json(nullptr) : Json(report.calib_file)},
                           {"resources", clock.use().to_json()}};
               std::printf("%s\n", out.dump(2).c_str());
             } else {

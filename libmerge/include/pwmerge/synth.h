@@ -28,6 +28,14 @@
 // with a little isotropic noise. Padding tokens hold large
 // values, so a router that ignored the mask would be visibly wrong.
 // Everything is deterministic for a seed (a portable xoshiro256** generator, no libm calls).
+//
+// Calibration inputs (calib_tokens > 0, SSR-Merge): OUT/calib.safetensors holds, for every
+// adapted module and every expert, calib.<module>.<expert> [calib_tokens, d_in] in the base
+// dtype (formats/calibration.h), drawn consistently with the task structure. Where the input
+// is the vision-language context (cross-attention to_k / to_v, VL self-attention to_q / to_k /
+// to_v), expert t's tokens lie in its task subspace; every other layer's tokens lie in an
+// 8-dimensional subspace drawn per (module, expert). Both get isotropic noise of about 9% of
+// the energy, so each expert's states occupy their own region of every layer's input space.
 #pragma once
 
 #include <pwmerge/formats/dtype.h>
@@ -53,6 +61,7 @@ struct SynthOptions {
   std::size_t contexts = 0;  // routing episodes written to OUT/contexts.safetensors
   std::string out_dir;
   bool force = false;
+  std::uint64_t calib_tokens = 0;  // tokens per expert and module in OUT/calib.safetensors; 0 = none
 
   bool is_valid(std::string* error) const;
 };
@@ -77,6 +86,7 @@ struct SynthReport {
   std::uint64_t base_tensor_bytes = 0;
   std::size_t adapted_modules = 0;
   std::string contexts_file;  // empty without contexts
+  std::string calib_file;  // empty without calib_tokens
 };
 
 inline constexpr std::string_view kSynthContextsName = "contexts.safetensors";
