@@ -62,6 +62,7 @@ endif()
 
 add_subdirectory(formats)
 add_subdirectory(libmerge)
+add_subdirectory(serve)
 add_subdirectory(cli)
 
 if(PWMERGE_TESTS)

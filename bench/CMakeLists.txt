@@ -7,4 +7,4 @@ if(NOT benchmark_FOUND)
 endif()
 
 add_executable(pwmerge_bench micro_bench.cpp)
-target_link_libraries(pwmerge_bench PRIVATE pwmerge::merge benchmark::benchmark pwmerge_flags)
+target_link_libraries(pwmerge_bench PRIVATE pwmerge::merge pwmerge::serve benchmark::benchmark pwmerge_flags)

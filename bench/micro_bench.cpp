@@ -9,6 +9,7 @@
 #include <pwmerge/low_rank.h>
 #include <pwmerge/nonlinear_operators.h>
 #include <pwmerge/operators.h>
+#include <pwmerge/routing_messages.h>
 
 #include <benchmark/benchmark.h>
 
@@ -144,6 +145,26 @@ void BM_Bf16DecodeEncode(benchmark::State& state) {
   state.SetBytesProcessed(static_cast<std::int64_t>(state.iterations()) * static_cast<std::int64_t>(count) * 2);
 }
 BENCHMARK(BM_Bf16DecodeEncode)->Unit(benchmark::kMillisecond);
+
+// What `pwmerge serve` adds to a routing decision for the paper's context shape (one shared
+// 2048-wide context of 300 tokens): checking and decoding the wire bytes, then the conversion
+// to an EpisodeContext. The decision itself is the router's cost.
+void BM_ServeContextDecode(benchmark::State& state) {
+  constexpr std::uint64_t kTokens = 300, kWidth = 2048;
+  pwmerge::EpisodeContext context;
+  context.tokens = kTokens;
+  const Eigen::MatrixXd r = random_matrix(static_cast<Eigen::Index>(kTokens * kWidth), 1, 11);
+  context.layers = {{"", kWidth, std::vector<float>(r.data(), r.data() + r.size())}};
+  const auto message = pwmerge::context_message(1, context);
+  std::vector<std::uint8_t> bytes(static_cast<std::size_t>(message.getEncodedSize()));
+  message.encode(bytes.data(), 0, static_cast<int>(bytes.size()));
+  for (auto _ : state) {
+    const pwmerge::EpisodeContext decoded = pwmerge::context_from_message(pwmerge::decode_context(bytes.data(), bytes.size()));
+    benchmark::DoNotOptimize(decoded.layers.front().values.data());
+  }
+  state.SetBytesProcessed(static_cast<std::int64_t>(state.iterations()) * static_cast<std::int64_t>(bytes.size()));
+}
+BENCHMARK(BM_ServeContextDecode)->Unit(benchmark::kMicrosecond);
 
 }  // namespace
 

@@ -65,4 +65,6 @@ void throw_if_interrupted() {
   if (g_interrupted) throw Error(ErrorCategory::kIo, "", "", Error::kNoOffset, "interrupted; nothing was written");
 }
 
+bool interrupt_requested() { return g_interrupted != 0; }
+
 }  // namespace pwmerge::cli

@@ -59,6 +59,7 @@ void log_line(const std::string& text);  // stderr, prefixed "pwmerge: "
 // so staged outputs are removed by their destructors and the destination stays untouched.
 void install_interrupt_handlers();
 void throw_if_interrupted();
+bool interrupt_requested();  // for loops that stop gracefully instead (serve)
 
 // Subcommands: each registers its options and returns the function to run after parsing.
 struct Command {
@@ -69,5 +70,6 @@ Command add_synth(CLI::App& app);
 Command add_static(CLI::App& app);
 Command add_inspect(CLI::App& app);
 Command add_verify(CLI::App& app);
+Command add_serve(CLI::App& app);
 
 }  // namespace pwmerge::cli

@@ -18,7 +18,7 @@ int main(int argc, char** argv) {
   CLI::App app{"pwmerge: merge banks of LoRA experts into one deployable policy, keeping the action interface frozen"};
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("pwmerge ") + pwmerge::kVersion + " (" + pwmerge::kGitCommit + ")");
-  const std::vector<Command> commands = {add_synth(app), add_static(app), add_inspect(app), add_verify(app)};
+  const std::vector<Command> commands = {add_synth(app), add_static(app), add_inspect(app), add_verify(app), add_serve(app)};
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

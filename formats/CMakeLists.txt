@@ -19,3 +19,4 @@ target_link_libraries(pwmerge_formats
   PUBLIC nlohmann_json::nlohmann_json
   PRIVATE pwmerge_flags OpenSSL::Crypto)
 target_compile_features(pwmerge_formats PUBLIC cxx_std_20)
+add_subdirectory(lcm)

@@ -37,4 +37,11 @@ if(_cli_tests)
   add_dependencies(cli_tests pwmerge)
 endif()
 
+file(GLOB _serve_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/serve/*_test.cpp)
+if(_serve_tests)
+  pwmerge_add_test(serve_tests ${_serve_tests} serve/serve_fixture.cpp merge/bank_fixture.cpp)
+  target_link_libraries(serve_tests PRIVATE pwmerge::serve)
+  add_dependencies(serve_tests pwmerge)
+endif()
+
 add_subdirectory(fuzz)
