@@ -71,7 +71,9 @@ int serve(const BankArgs& bank_args, const RouterArgs& router_args, const ServeA
     }
     const int handled = in->handleTimeout(kPollMillis);
     if (handled < 0) {
-      // A replayed log reports its end as an error; anything else is one.
+      // A signal interrupts LCM's wait with an error, and a replayed log reports its end as
+      // one; anything else is a real failure.
+      if (interrupt_requested()) break;
       if (!in_url.replay()) throw_error(ErrorCategory::kIo, in_url.address, "LCM stopped receiving on " + in_url.url);
       stopped = "end of log " + in_url.address;
       break;

@@ -90,14 +90,6 @@ TEST(ServeCli, ReplayedLogGetsTheRoutersDecisions) {
       }
     }
   }
-  ASSERT_EQ(run_cli("serve --experts-dir " + dir / "bank/experts" + " '--lcm-url=file://" + in_log + "?mode=r&speed=0' '--decision-url=file://" +
-                        out_log + "?mode=w'",
-                    &out, &err),
-            0)
-      << err;
-  EXPECT_NE(err.find("answered 13 contexts, 1 of them with an error"), std::string::npos) << err;
-
-  // The reference: the library router over the same bank, default options.
   std::vector<PeftAdapter> adapters;
   std::vector<std::string> names;
   for (const auto& folder : list_expert_folders(dir / "bank/experts")) {
@@ -105,41 +97,74 @@ TEST(ServeCli, ReplayedLogGetsTheRoutersDecisions) {
     names.push_back(base_name(folder));
   }
   const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
-  const Router router = Router::build(bank, RouterOptions{});
 
-  lcm::LogFile log(out_log, "r");
-  ASSERT_TRUE(log.good());
-  std::vector<pwmerge_lcm::routing_decision_t> decisions;
-  while (const lcm::LogEvent* event = log.readNextEvent()) {
-    EXPECT_EQ(event->channel, "PWMERGE_DECISION");
-    pwmerge_lcm::routing_decision_t d;
-    ASSERT_GT(d.decode(event->data, 0, event->datalen), 0);
-    decisions.push_back(d);
-  }
-  ASSERT_EQ(decisions.size(), sent.size());
-  std::size_t i = 0, multi = 0;
-  for (std::uint64_t e = 0; e < file.episodes(); ++e, ++i) {
-    const pwmerge_lcm::routing_decision_t& got = decisions[i];
-    EXPECT_EQ(got.episode_id, sent[i]);
-    ASSERT_TRUE(got.error.empty()) << got.error;
-    const RoutingDecision want = router.route(file.episode(e));
-    EXPECT_EQ(got.k, static_cast<std::int32_t>(want.k)) << e;
-    ASSERT_EQ(got.selected.size(), want.selected.size());
-    for (std::size_t j = 0; j < want.selected.size(); ++j) EXPECT_EQ(got.selected[j], names[want.selected[j]]);
-    EXPECT_EQ(got.weights, want.weights) << e;
-    EXPECT_EQ(got.scores, want.scores) << e;
-    EXPECT_EQ(got.expert_names, names);
-    multi += want.k > 1;
-    if (e == 5) {
-      ++i;
-      EXPECT_EQ(decisions[i].episode_id, kUnknownEpisode);
-      EXPECT_NE(decisions[i].error.find("fingerprint"), std::string::npos) << decisions[i].error;
+  // The defaults, then other router flags: they must reach the service's router.
+  RouterOptions top2;
+  top2.selection = Selection{false, 2};
+  top2.projection = ScoreProjection::kKeyValue;
+  top2.score = ScoreKind::kRaw;
+  const std::vector<std::pair<std::string, RouterOptions>> configs = {{"", RouterOptions{}}, {" --select top2 --proj kv --score raw", top2}};
+  for (const auto& [flags, options] : configs) {
+    SCOPED_TRACE(flags);
+    ASSERT_EQ(run_cli("serve --experts-dir " + dir / "bank/experts" + flags + " '--lcm-url=file://" + in_log +
+                          "?mode=r&speed=0' '--decision-url=file://" + out_log + "?mode=w'",
+                      &out, &err),
+              0)
+        << err;
+    EXPECT_NE(err.find("answered 13 contexts, 1 of them with an error"), std::string::npos) << err;
+    EXPECT_NE(err.find("end of log"), std::string::npos) << err;
+
+    // The reference: the library router over the same bank and options, run here.
+    const Router router = Router::build(bank, options);
+    lcm::LogFile log(out_log, "r");
+    ASSERT_TRUE(log.good());
+    std::vector<pwmerge_lcm::routing_decision_t> decisions;
+    while (const lcm::LogEvent* event = log.readNextEvent()) {
+      EXPECT_EQ(event->channel, "PWMERGE_DECISION");
+      pwmerge_lcm::routing_decision_t d;
+      ASSERT_GT(d.decode(event->data, 0, event->datalen), 0);
+      decisions.push_back(d);
     }
+    ASSERT_EQ(decisions.size(), sent.size());
+    std::size_t i = 0, multi = 0;
+    for (std::uint64_t e = 0; e < file.episodes(); ++e, ++i) {
+      const pwmerge_lcm::routing_decision_t& got = decisions[i];
+      EXPECT_EQ(got.episode_id, sent[i]);
+      ASSERT_TRUE(got.error.empty()) << got.error;
+      const RoutingDecision want = router.route(file.episode(e));
+      if (!options.selection.adaptive) {
+        EXPECT_EQ(want.k, 2u);
+      }
+      EXPECT_EQ(got.k, static_cast<std::int32_t>(want.k)) << e;
+      ASSERT_EQ(got.selected.size(), want.selected.size());
+      for (std::size_t j = 0; j < want.selected.size(); ++j) EXPECT_EQ(got.selected[j], names[want.selected[j]]);
+      EXPECT_EQ(got.weights, want.weights) << e;
+      EXPECT_EQ(got.scores, want.scores) << e;
+      EXPECT_EQ(got.expert_names, names);
+      multi += want.k > 1;
+      if (e == 5) {
+        ++i;
+        EXPECT_EQ(decisions[i].episode_id, kUnknownEpisode);
+        EXPECT_NE(decisions[i].error.find("fingerprint"), std::string::npos) << decisions[i].error;
+      }
+    }
+    std::printf("replayed 12 episodes (%s): %zu decisions with k > 1\n", flags.empty() ? "defaults" : flags.c_str(), multi);
   }
-  std::printf("replayed 12 episodes: %zu decisions with k > 1\n", multi);
+
+  // --max-messages stops before the end of the log.
+  ASSERT_EQ(run_cli("serve --experts-dir " + dir / "bank/experts" + " --max-messages 4 '--lcm-url=file://" + in_log +
+                        "?mode=r&speed=0' '--decision-url=file://" + out_log + "?mode=w'",
+                    &out, &err),
+            0)
+      << err;
+  EXPECT_NE(err.find("answered --max-messages 4: answered 4 contexts"), std::string::npos) << err;
+  lcm::LogFile log(out_log, "r");
+  std::size_t written = 0;
+  while (log.readNextEvent() != nullptr) ++written;
+  EXPECT_EQ(written, 4u);
 }
 
-TEST(ServeCli, StopsAfterMaxMessagesAndOnIdle) {
+TEST(ServeCli, StopsWhenIdle) {
   const TinyRoutingBank tiny;
   const std::string experts = "--expert " + tiny.folders[0] + " --expert " + tiny.folders[1] + " --expert " + tiny.folders[2] +
                               " '--layers=blk\\.[0-9]+\\.to_k'";
