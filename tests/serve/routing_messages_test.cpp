@@ -2,6 +2,7 @@
 #include "serve/serve_fixture.h"
 
 #include <pwmerge/routing_messages.h>
+#include <pwmerge/routing_service.h>
 
 #include <gtest/gtest.h>
 
@@ -111,13 +112,21 @@ TEST(RoutingMessages, EveryInconsistentCountIsRefusedNamingTheField) {
       {"mask vs tokens", [](auto& m) { m.mask = {1}; m.num_mask = 1; }, "mask", "1 entries for 2 tokens"},
       {"num_mask vs mask", [](auto& m) { m.num_mask = 2; m.mask = {1}; }, "num_mask", "mask holds 1"},
   };
+  // The service answers each with that text and the message's own episode id.
+  const TinyRoutingBank tiny;
+  const RoutingService service(*tiny.router, tiny.names);
+  std::int64_t id = 40;
   for (const Case& c : cases) {
-    auto m = message(41, {"blk.0.to_k", "blk.2.to_k"}, 2, 3, context_values(4, 3, 1));
+    auto m = message(++id, {"blk.0.to_k", "blk.2.to_k"}, 2, 3, context_values(4, 3, 1));
     c.mutate(m);
     const Caught caught = catch_error([&] { context_from_message(m); });
     EXPECT_TRUE(caught.thrown) << c.what;
     EXPECT_NE(caught.what.find(std::string("routing_context_t.") + c.field + " "), std::string::npos) << c.what << ": " << caught.what;
     EXPECT_NE(caught.what.find(c.expected), std::string::npos) << c.what << ": " << caught.what;
+    const auto decision = service.answer(m);
+    EXPECT_EQ(decision.episode_id, id) << c.what;
+    EXPECT_EQ(decision.error, caught.what) << c.what;
+    EXPECT_EQ(decision.k, 0) << c.what;
   }
 }
 

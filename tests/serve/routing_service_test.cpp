@@ -44,6 +44,9 @@ TEST(RoutingService, AnswersLikeTheRouter) {
   c.layers = {{"blk.0.to_k", kTinyWidth, context_values(4, kTinyWidth, 8)}, {"blk.2.to_k", kTinyWidth, context_values(4, kTinyWidth, 9)}};
   c.mask = {1, 0, 1, 1};
   expect_same_decision(service.answer(context_message(77, c)), tiny.router->route(c), tiny.names);
+  // Layers are found by name, whatever their order in the message.
+  std::swap(c.layers[0], c.layers[1]);
+  expect_same_decision(service.answer(context_message(78, c)), tiny.router->route(c), tiny.names);
 }
 
 TEST(RoutingService, RefusesANameCountThatDoesNotMatchTheRouter) {
