@@ -2,3 +2,6 @@
 add_executable(pwmerge main.cpp common.cpp merge_io.cpp cmd_synth.cpp cmd_static.cpp cmd_inspect.cpp cmd_verify.cpp cmd_route.cpp
   cmd_calib.cpp)
 target_link_libraries(pwmerge PRIVATE pwmerge::merge CLI11::CLI11 pwmerge_flags)
+# serve (router_args.cpp is shared with route).
+target_sources(pwmerge PRIVATE router_args.cpp cmd_serve.cpp)
+target_link_libraries(pwmerge PRIVATE pwmerge::serve)

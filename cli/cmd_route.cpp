@@ -2,6 +2,7 @@
 // context, select a sparse set and (with --out) compile the merged policy for that episode.
 #include "common.h"
 #include "merge_io.h"
+#include "router_args.h"
 
 #include <pwmerge/formats/sha256.h>
 #include <pwmerge/router.h>
@@ -14,32 +15,12 @@ namespace {
 struct RouteArgs {
   BankArgs bank;
   OutputArgs output;
+  RouterArgs router;
   std::string context;
-  std::string select = "adaptive";
-  std::string layers = kDefaultScoringLayers;
-  std::string score = "normalized";
-  std::string proj = "k";
   std::int64_t episode = -1;
   bool json = false;
   bool jsonl = false;
 };
-
-RouterOptions router_options(const RouteArgs& args) {
-  RouterOptions options;
-  const auto selection = Selection::parse(args.select);
-  if (!selection) throw UsageError("--select " + args.select + ": expected adaptive, top1, top2 or top=N with N >= 1");
-  options.selection = *selection;
-  options.layers = args.layers;
-  options.score = args.score == "raw" ? ScoreKind::kRaw : ScoreKind::kNormalized;
-  options.projection = args.proj == "v" ? ScoreProjection::kValue : args.proj == "kv" ? ScoreProjection::kKeyValue : ScoreProjection::kKey;
-  return options;
-}
-
-std::vector<std::string> expert_names(const ExpertBank& bank) {
-  std::vector<std::string> names;
-  for (const auto& e : bank.experts()) names.push_back(e.name());
-  return names;
-}
 
 // One episode's decision as a JSON-lines record.
 Json episode_record(std::uint64_t episode, const RoutingDecision& decision, const std::vector<std::string>& names,
@@ -76,7 +57,7 @@ void print_summary_text(const RoutingSummary& s) {
 int run_route(const RouteArgs& args) {
   Stopwatch clock;
   if (args.json && args.jsonl) throw UsageError("--json and --jsonl exclude each other");
-  const RouterOptions options = router_options(args);
+  const RouterOptions options = router_options_from(args.router);
   const bool compiling = !args.output.out.empty();
   std::optional<CompileOptions> compile_options;
   if (compiling) compile_options = compile_options_from(args.output, !args.bank.base.empty());
@@ -162,12 +143,7 @@ Command add_route(CLI::App& app) {
   add_bank_options(cmd, args->bank, "Base checkpoint folder (with --out and --format checkpoint)");
   cmd->add_option("--context", args->context, "Context file: context / context.<layer> [P, d] or [E, P, d], optional mask and labels")
       ->required();
-  cmd->add_option("--select", args->select, "adaptive (leave-one-layer-out k*), top1, top2 or top=N")->capture_default_str();
-  cmd->add_option("--layers", args->layers, "Scoring layers: a regular expression matched against whole module names")->capture_default_str();
-  cmd->add_option("--score", args->score, "normalized: ||dW H||^2 / (||dW||^2 ||H||^2); raw: ||dW H||^2")
-      ->check(CLI::IsMember({"normalized", "raw"}))->capture_default_str();
-  cmd->add_option("--proj", args->proj, "Score the key projections (k), the value projections beside them (v) or both (kv)")
-      ->check(CLI::IsMember({"k", "v", "kv"}))->capture_default_str();
+  add_router_options(cmd, args->router);
   cmd->add_option("--episode", args->episode, "Route only this episode of a batched context file (0-based)")->check(CLI::NonNegativeNumber);
   add_output_options(cmd, args->output, false);
   cmd->add_flag("--json", args->json, "Print the decisions (and the summary when the file has labels) as one JSON object");
