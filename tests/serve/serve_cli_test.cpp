@@ -114,7 +114,18 @@ TEST(ServeCli, ReplayedLogGetsTheRoutersDecisions) {
     EXPECT_NE(err.find("answered 13 contexts, 1 of them with an error"), std::string::npos) << err;
     EXPECT_NE(err.find("end of log"), std::string::npos) << err;
 
-    // The reference: the library router over the same bank and options, run here.
+    // The references: `pwmerge route` with the same flags, and the library router over the
+    // same bank and options, run here.
+    std::string route_out;
+    ASSERT_EQ(run_cli("route --experts-dir " + dir / "bank/experts" + flags + " --jsonl --context " + dir / "bank/contexts.safetensors",
+                      &route_out, &err),
+              0)
+        << err;
+    std::vector<Json> routed;
+    std::istringstream route_lines(route_out);
+    for (std::string line; std::getline(route_lines, line);)
+      if (Json j = parse_json_strict(line, "route --jsonl"); !j.contains("summary")) routed.push_back(std::move(j));
+    ASSERT_EQ(routed.size(), file.episodes());
     const Router router = Router::build(bank, options);
     lcm::LogFile log(out_log, "r");
     ASSERT_TRUE(log.good());
@@ -141,6 +152,11 @@ TEST(ServeCli, ReplayedLogGetsTheRoutersDecisions) {
       EXPECT_EQ(got.weights, want.weights) << e;
       EXPECT_EQ(got.scores, want.scores) << e;
       EXPECT_EQ(got.expert_names, names);
+      const Json& cli = routed[e];  // doubles round-trip exactly through JSON
+      EXPECT_EQ(got.k, cli["k"].get<std::int32_t>()) << e;
+      EXPECT_EQ(got.selected, cli["selected"].get<std::vector<std::string>>()) << e;
+      EXPECT_EQ(got.weights, cli["weights"].get<std::vector<double>>()) << e;
+      EXPECT_EQ(got.scores, cli["scores"].get<std::vector<double>>()) << e;
       multi += want.k > 1;
       if (e == 5) {
         ++i;
