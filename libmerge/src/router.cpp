@@ -200,6 +200,12 @@ Router Router::build(const ExpertBank& bank, const RouterOptions& options) {
   Router router;
   router.experts_ = bank.size();
   router.options_ = options;
+  const auto stack_of = [&router](std::uint64_t width) {
+    for (std::size_t i = 0; i < router.stacks_.size(); ++i)
+      if (router.stacks_[i].width == width) return i;
+    router.stacks_.push_back({width, FloatRows(0, static_cast<Eigen::Index>(width))});
+    return router.stacks_.size() - 1;
+  };
   for (const auto& m : bank.modules()) {
     if (!std::regex_match(m.module, pattern)) continue;
     Layer layer{m.module, m.cols, scored_modules(m.module, options.projection)};
@@ -219,18 +225,21 @@ Router Router::build(const ExpertBank& bank, const RouterOptions& options) {
                         "; every expert must adapt every scoring layer (choose others with --layers)");
       }
       ScoredModule s;
-      Eigen::Index rows = 0;
+      s.stack = stack_of(module.cols);
+      Stack& stack = router.stacks_[s.stack];
+      s.first_row = stack.a.rows();
       std::vector<ExpertFactors> factors;
+      Eigen::Index rows = 0;
       for (const auto& entry : module.entries) {
         factors.push_back(bank.load(module, entry));
         s.offsets.push_back(rows);
         rows += factors.back().a.rows();
       }
       s.offsets.push_back(rows);
-      s.a.resize(rows, static_cast<Eigen::Index>(module.cols));
+      stack.a.conservativeResize(s.first_row + rows, static_cast<Eigen::Index>(module.cols));
       for (std::size_t t = 0; t < factors.size(); ++t) {
         const ExpertFactors& f = factors[t];
-        s.a.middleRows(s.offsets[t], f.a.rows()) = f.a.cast<float>();
+        stack.a.middleRows(s.first_row + s.offsets[t], f.a.rows()) = f.a.cast<float>();
         s.btb.push_back(f.b.transpose() * f.b);
         const double norm2 = (f.a * f.a.transpose()).cwiseProduct(s.btb.back()).sum();  // tr(A A^T B^T B)
         if (!(norm2 > 0.0) || !std::isfinite(norm2))
@@ -258,28 +267,41 @@ std::vector<std::vector<double>> Router::score(const EpisodeContext& context) co
   if (!context.mask.empty() && context.mask.size() != context.tokens)
     throw_error(ErrorCategory::kShape, "", "context mask has " + std::to_string(context.mask.size()) + " entries for " +
                                                std::to_string(context.tokens) + " tokens");
-  std::vector<std::vector<double>> e(experts_, std::vector<double>(layers_.size(), 0.0));
-  // A shared context is gathered and checked once for every layer.
-  std::map<const LayerContext*, ValidTokens> gathered;
-  for (std::size_t l = 0; l < layers_.size(); ++l) {
-    const Layer& layer = layers_[l];
+  // Each layer's context, checked against the layer.
+  std::vector<const LayerContext*> contexts;
+  for (const Layer& layer : layers_) {
     const LayerContext* ctx = context.find(layer.name);
     if (!ctx) throw_error(ErrorCategory::kUsage, "", "no context for scoring layer " + layer.name + " (expected a tensor context." + layer.name + " or a shared context)");
     if (ctx->width != layer.width)
       throw_error(ErrorCategory::kShape, "", "context for scoring layer " + layer.name + " has width " + std::to_string(ctx->width) +
                                                  ", the layer takes " + std::to_string(layer.width));
     PWM_ASSERT(ctx->values.size() == context.tokens * ctx->width);
-    auto it = gathered.find(ctx);
-    if (it == gathered.end()) it = gathered.emplace(ctx, valid_tokens(*ctx, context.tokens, context.mask, layer.name)).first;
+    contexts.push_back(ctx);
+  }
+  std::vector<std::vector<double>> e(experts_, std::vector<double>(layers_.size(), 0.0));
+  // A shared context is gathered and checked once for every layer.
+  std::map<const LayerContext*, ValidTokens> gathered;
+  for (std::size_t first = 0; first < layers_.size();) {
+    // A run of consecutive layers seeing one context whose modules are consecutive rows of
+    // one stack (always so for consecutive layers of one width): one product A h for all.
+    const ScoredModule& head = modules_[first].front();
+    std::size_t end = first + 1;
+    while (end < layers_.size() && contexts[end] == contexts[first] && modules_[end].front().stack == head.stack) ++end;
+    auto it = gathered.find(contexts[first]);
+    if (it == gathered.end()) it = gathered.emplace(contexts[first], valid_tokens(*contexts[first], context.tokens, context.mask, layers_[first].name)).first;
     const ValidTokens& tokens = it->second;
-    for (const ScoredModule& m : modules_[l]) {
-      const Eigen::MatrixXf y = m.a * tokens.h;  // A_t h for every expert and valid token
-      for (std::size_t t = 0; t < experts_; ++t) {
-        const Eigen::MatrixXd yt = y.middleRows(m.offsets[t], m.offsets[t + 1] - m.offsets[t]).cast<double>();
-        const double response = (m.btb[t] * yt).cwiseProduct(yt).sum();  // sum_p (A h_p)^T B^T B (A h_p)
-        e[t][l] += options_.score == ScoreKind::kNormalized ? response / (m.norm2[t] * tokens.norm2) : response;
-      }
-    }
+    const ScoredModule& tail = modules_[end - 1].back();
+    const Eigen::Index rows = tail.first_row + tail.offsets.back() - head.first_row;
+    const Eigen::MatrixXf y = stacks_[head.stack].a.middleRows(head.first_row, rows) * tokens.h;  // A_t h, every expert and token
+    for (std::size_t l = first; l < end; ++l)
+      for (const ScoredModule& m : modules_[l])
+        for (std::size_t t = 0; t < experts_; ++t) {
+          const Eigen::MatrixXd yt =
+              y.middleRows(m.first_row - head.first_row + m.offsets[t], m.offsets[t + 1] - m.offsets[t]).cast<double>();
+          const double response = (m.btb[t] * yt).cwiseProduct(yt).sum();  // sum_p (A h_p)^T B^T B (A h_p)
+          e[t][l] += options_.score == ScoreKind::kNormalized ? response / (m.norm2[t] * tokens.norm2) : response;
+        }
+    first = end;
   }
   return e;
 }

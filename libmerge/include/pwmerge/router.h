@@ -102,18 +102,28 @@ class Router {
   RoutingDecision route(const EpisodeContext& context) const { return select_experts(score(context), options_.selection); }
 
  private:
-  // One scored module: every expert's A stacked (float, rows expert by expert), B^T B and
-  // ||dW||_F^2 per expert.
+  using FloatRows = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  // One scored module: its experts' A are rows [first_row + offsets[t], first_row +
+  // offsets[t + 1]) of the stacked matrix of its width; B^T B and ||dW||_F^2 per expert.
   struct ScoredModule {
-    Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> a;  // (sum r) x n
-    std::vector<Eigen::Index> offsets;  // first row of each expert in `a`; size experts + 1
+    std::size_t stack = 0;  // index into stacks_
+    Eigen::Index first_row = 0;
+    std::vector<Eigen::Index> offsets;  // size experts + 1, relative to first_row
     std::vector<Eigen::MatrixXd> btb;   // r_t x r_t
     std::vector<double> norm2;          // ||dW_t||_F^2
+  };
+  // Every scored module's A of one input width, stacked in layer order: consecutive layers
+  // that see one context (a shared one: GR00T's case) are scored by one GEMM, which reads the
+  // context once for all of them.
+  struct Stack {
+    std::uint64_t width = 0;
+    FloatRows a;
   };
   Router() = default;
   std::size_t experts_ = 0;
   RouterOptions options_;
   std::vector<Layer> layers_;
+  std::vector<Stack> stacks_;
   std::vector<std::vector<ScoredModule>> modules_;  // [layer][module in layer]
 };
 
