@@ -98,6 +98,7 @@ int run_route(const RouteArgs& args) {
     request.profile = in.profile;
     request.interface_checks_disabled = in.interface_checks_disabled;
     request.update = routed_update(bank, decision);
+    request.update_rank = routed_rank(decision);
     request.merge_record = {{"method", "context-guided"},
                             {"experts", names},
                             {"router", options.to_json()},

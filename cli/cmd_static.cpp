@@ -68,12 +68,14 @@ int run_static(const StaticArgs& args) {
       });
     }
     request.update = ssr_merge_update(bank, ssr_stats, merge);
+    request.update_rank = ssr_merge_rank();
     request.merge_record = static_merge_record(bank, merge);
     request.merge_record["calibration"] = {{"file", std::filesystem::path(args.calib).filename().string()},
                                            {"kind", calibration_kind_name(kind)},
                                            {"sha256", sha256_file(args.calib)}};
   } else {
     request.update = static_merge_update(bank, merge);
+    request.update_rank = static_merge_rank(bank, merge);
     request.merge_record = static_merge_record(bank, merge);
   }
   request.lambdas = merge.lambdas;

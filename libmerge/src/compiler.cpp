@@ -131,10 +131,11 @@ LowRankUpdate adapter_update(const BankModule& module, const ModuleUpdate& merge
 }
 
 // Rank of a module's merged update as compile() will write it (shapes must be known up front).
-std::int64_t planned_rank(const BankModule& module, const CompileOptions& options) {
+std::int64_t planned_rank(const BankModule& module, const CompileRequest& request, const CompileOptions& options) {
   const auto total = static_cast<std::int64_t>(module.total_rank());
-  const std::int64_t core = std::min({total, static_cast<std::int64_t>(module.rows), static_cast<std::int64_t>(module.cols)});
-  return options.out_rank ? std::min(core, *options.out_rank) : core;
+  const std::int64_t rank = request.update_rank ? static_cast<std::int64_t>(request.update_rank(module))
+                                                : std::min({total, static_cast<std::int64_t>(module.rows), static_cast<std::int64_t>(module.cols)});
+  return options.out_rank ? std::min(rank, *options.out_rank) : rank;
 }
 
 // Per-variant bytes of one module: folded tensors (checkpoint) or factor pairs (adapter).
@@ -229,6 +230,10 @@ class Compilation {
     const ModuleUpdate merged = request_.update(module);
     TruncationReport truncation;
     const LowRankUpdate update = adapter_update(module, merged, options_, &truncation);
+    if (update.rank() != planned_rank(module, request_, options_))
+      throw_error(ErrorCategory::kUsage, module.module,
+                  "the merge gave an update of rank " + std::to_string(update.rank()) + " where " +
+                      std::to_string(planned_rank(module, request_, options_)) + " was planned (CompileRequest::update_rank is wrong)");
     ModuleResult r;
     r.report = {module.module, update.rank(), truncation.dropped_energy_fraction, merged.diagnostics};
     for (const auto& v : variants_) {
@@ -335,7 +340,11 @@ class Compilation {
     std::unordered_map<std::string, std::pair<std::size_t, bool>> tensor_to_module;  // -> (module, is_A)
     for (std::size_t i = 0; i < modules.size(); ++i) {
       const BankModule& m = modules[i];
-      const auto k = static_cast<std::uint64_t>(planned_rank(m, options_));
+      const auto k = static_cast<std::uint64_t>(planned_rank(m, request_, options_));
+      if (k == 0) {  // no update here (a sparse selection of experts): PEFT has no rank-0 LoRA
+        tick();
+        continue;
+      }
       const std::uint64_t out = fifo ? m.cols : m.rows, in = fifo ? m.rows : m.cols;
       const std::string prefix = std::string(kPeftKeyPrefix) + m.module;
       plans.push_back({prefix + ".lora_A.weight", Dtype::kF32, {k, in}});
@@ -343,6 +352,7 @@ class Compilation {
       tensor_to_module[plans[plans.size() - 2].name] = {i, true};
       tensor_to_module[plans.back().name] = {i, false};
     }
+    if (plans.empty()) throw_error(ErrorCategory::kUsage, "", "the merged update is zero in every module; there is no adapter to write");
     plans = reference_order(std::move(plans));
     std::vector<std::unique_ptr<SafetensorsWriter>> writers;
     for (const auto& v : variants_)

@@ -376,6 +376,10 @@ Json RoutingSummary::to_json() const {
           {"mean_k", mean_k},     {"k_histogram", k_histogram},     {"confusion", confusion}};
 }
 
+RankProvider routed_rank(const RoutingDecision& decision) {
+  return [coefficients = decision.coefficients()](const BankModule& module) { return weighted_factor_rank(module, coefficients); };
+}
+
 UpdateProvider routed_update(const ExpertBank& bank, const RoutingDecision& decision) {
   PWM_ASSERT(decision.scores.size() == bank.size());
   return [&bank, coefficients = decision.coefficients()](const BankModule& module) {

@@ -78,6 +78,10 @@ double ssr_relative_output_error(const SsrModuleStats& stats, const Eigen::Matri
   return target > 0 ? std::sqrt(error / target) : 0.0;
 }
 
+RankProvider ssr_merge_rank() {
+  return [](const BankModule& module) { return module.total_rank(); };
+}
+
 UpdateProvider ssr_merge_update(const ExpertBank& bank, const SsrStatistics& stats, const MergeOptions& options) {
   std::string error;
   if (!options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);

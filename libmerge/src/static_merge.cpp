@@ -78,6 +78,20 @@ UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& o
   };
 }
 
+RankProvider static_merge_rank(const ExpertBank& bank, const MergeOptions& options) {
+  if (!is_linear(options.method)) return {};
+  return [coefficients = expert_coefficients(options, bank.size())](const BankModule& module) {
+    return weighted_factor_rank(module, coefficients);
+  };
+}
+
+std::uint64_t weighted_factor_rank(const BankModule& module, const std::vector<double>& coefficients) {
+  std::uint64_t rank = 0;
+  for (const auto& entry : module.entries)
+    if (coefficients[entry.expert] != 0.0) rank += entry.lora->rank();
+  return rank;
+}
+
 LowRankUpdate weighted_factor_sum(const ExpertBank& bank, const BankModule& module, const std::vector<double>& coefficients) {
   PWM_ASSERT(coefficients.size() == bank.size());
   std::vector<std::pair<double, ExpertFactors>> kept;

@@ -417,6 +417,23 @@ TEST_F(CliE2E, TaWithWeightsAndLambdaEqualsTheScaledSum) {
   EXPECT_EQ(m["merge"]["weights"], (nlohmann::json{0.5, 2.0, 1.25}));
 }
 
+TEST_F(CliE2E, ZeroWeightExpertIsLeftOutOfAnAdapter) {
+  // Its factors are not stored as zero columns: rank 8 * (experts - 1), update = the others'.
+  const std::string out_dir = scratch_ / "ta-zero-weight";
+  std::string err;
+  ASSERT_EQ(run_cli("static --method ta --weights 1,0,0.5 --format adapter --experts-dir " + q(experts_dir()) + " --out " + q(out_dir), nullptr, &err), 0)
+      << err;
+  const PeftAdapter adapter = PeftAdapter::open(out_dir);
+  ASSERT_EQ(adapter.modules().size(), kModules);
+  const auto ex = experts();
+  for (const auto& m : adapter.modules()) {
+    EXPECT_EQ(m.rank(), (kExperts - 1) * 8) << m.module;
+    const Eigen::MatrixXd applied = read_matrix(adapter.weights(), m.b->name) * read_matrix(adapter.weights(), m.a->name);
+    const Eigen::MatrixXd expected = combined_update(ex, m.module, {1.0, 0.0, 0.5});
+    EXPECT_LT((applied - expected).norm(), 1e-5 * expected.norm()) << m.module;
+  }
+}
+
 TEST_F(CliE2E, WaWithWeightsDividesByTheirSum) {
   const std::string out_dir = scratch_ / "wa-weights";
   std::string out, err;

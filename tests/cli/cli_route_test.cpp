@@ -6,6 +6,7 @@
 #include <pwmerge/formats/checkpoint.h>
 #include <pwmerge/formats/context_file.h>
 #include <pwmerge/formats/json.h>
+#include <pwmerge/formats/peft.h>
 
 #include <gtest/gtest.h>
 
@@ -159,6 +160,46 @@ TEST_F(CliRoute, KOneCheckpointEqualsTheExpertFoldedAlone) {
   const Json manifest = read_json_file(out / "routed/pwmerge.json");
   EXPECT_EQ(manifest["merge"]["method"], "context-guided");
   EXPECT_NE(manifest.dump().find(expert), std::string::npos);
+}
+
+TEST_F(CliRoute, RoutedAdapterHoldsTheSelectedExpertsWeightedUpdate) {
+  // The first episode routed to two experts (else top2), compiled as an adapter: each module's
+  // update is gamma_1 dW_1 + gamma_2 dW_2 at rank 16, computed here from the expert files.
+  Json j = route_json("");
+  std::size_t episode = 0;
+  while (episode < j["decisions"].size() && j["decisions"][episode]["k"] != 2) ++episode;
+  std::string select = "";
+  if (episode == j["decisions"].size()) {
+    episode = 0;
+    select = " --select top2";
+    j = route_json(select);
+  }
+  const Json& d = j["decisions"][episode];
+  TempDir out;
+  std::string err;
+  ASSERT_EQ(run_cli(route_cmd("--format adapter --base " + bank() + "/base --episode " + std::to_string(episode) + select + " --out " + (out / "adapter")),
+                    nullptr, &err),
+            0)
+      << err;
+  EXPECT_EQ(run_cli("verify --base " + bank() + "/base " + (out / "adapter")), 0);
+  const PeftAdapter adapter = PeftAdapter::open(out / "adapter");
+  ASSERT_EQ(adapter.modules().size(), 120u);
+  for (const char* module : {"action_head.model.transformer_blocks.0.attn1.to_k", "action_head.model.transformer_blocks.7.ff.net.2"}) {
+    Eigen::MatrixXd expected;
+    for (std::size_t i = 0; i < 2; ++i) {
+      const PeftAdapter e = PeftAdapter::open(bank() + "/experts/" + d["selected"][i].get<std::string>());
+      const LoraModule* m = e.find(module);
+      const Eigen::MatrixXd dw = d["weights"][i].get<double>() * e.config().scale_for(module) * read_matrix(e.weights(), m->b->name) *
+                                 read_matrix(e.weights(), m->a->name);
+      expected = i == 0 ? dw : Eigen::MatrixXd(expected + dw);
+    }
+    const LoraModule* m = adapter.find(module);
+    ASSERT_NE(m, nullptr) << module;
+    EXPECT_EQ(m->rank(), 16u);
+    const Eigen::MatrixXd got = adapter.config().scale_for(module) * read_matrix(adapter.weights(), m->b->name) *
+                                read_matrix(adapter.weights(), m->a->name);
+    EXPECT_LT((got - expected).norm(), 1e-6 * expected.norm()) << module;
+  }
 }
 
 TEST_F(CliRoute, MisuseIsAUsageErrorAndWritesNothing) {

@@ -3,6 +3,7 @@
 // invariances, padding, projections, refusals, and the routed update.
 #include "merge/bank_fixture.h"
 
+#include <pwmerge/compiler.h>
 #include <pwmerge/error.h>
 #include <pwmerge/router.h>
 
@@ -395,6 +396,29 @@ TEST_F(RouterScores, RoutedUpdateIsTheWeightedSumOfTheSelectedExperts) {
     const ExpertFactors f = b.load(module, module.entries[1]);
     EXPECT_EQ(u1.b, f.b);
     EXPECT_EQ(u1.a, f.a);
+  }
+}
+
+TEST_F(RouterScores, RoutedAdapterLeavesOutModulesNoSelectedExpertAdapts) {
+  specs_[1].factors.erase(kBlock1K);
+  folders_[1] = write_expert(dir_ / "sparse", specs_[1]);
+  const ExpertBank b = bank();
+  const RoutingDecision d = select_experts({{0.125, 0.125}, {0.5, 0.25}, {0.25, 0.25}}, *Selection::parse("top1"));  // expert 1
+  CompileRequest request;
+  request.bank = &b;
+  request.update = routed_update(b, d);
+  request.update_rank = routed_rank(d);
+  CompileOptions options;
+  options.out_dir = dir_ / "routed-adapter";
+  options.format = OutputFormat::kAdapter;
+  compile(request, options);
+  const PeftAdapter adapter = PeftAdapter::open(options.out_dir);
+  ASSERT_EQ(adapter.modules().size(), 4u);
+  EXPECT_EQ(adapter.find(kBlock1K), nullptr);
+  for (const auto& m : adapter.modules()) {
+    EXPECT_EQ(m.rank(), static_cast<std::uint64_t>(kRank));
+    const Eigen::MatrixXd applied = read_matrix(adapter.weights(), m.b->name) * read_matrix(adapter.weights(), m.a->name);
+    EXPECT_LT((applied - dense(1, m.module)).norm(), 1e-6 * dense(1, m.module).norm()) << m.module;
   }
 }
 

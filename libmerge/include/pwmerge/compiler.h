@@ -64,6 +64,9 @@ struct CompileRequest {
   bool interface_checks_disabled = false;
   // The merged update of one module in the base tensor layout, before lambda.
   std::function<ModuleUpdate(const BankModule&)> update;
+  // The rank `update` gives each module (adapter output plans its shapes first); empty = the
+  // Core Space rank min(sum r_t, m, n). Modules of rank 0 are left out of an adapter.
+  std::function<std::uint64_t(const BankModule&)> update_rank;
   // One output per value; a single value writes straight into out_dir.
   std::vector<double> lambdas = {1.0};
   // Modules computed ahead of the writer; 0 = automatic (twice the threads, fewer in a sweep).

@@ -152,5 +152,7 @@ void check_labels(const ContextFile& file, std::size_t experts);
 // The merged update of a decision: sum over selected t of gamma_t dW_t, as stacked factors.
 // Thread-safe; the bank must outlive it.
 UpdateProvider routed_update(const ExpertBank& bank, const RoutingDecision& decision);
+// Its ranks: the summed ranks of the selected experts that adapt each module (0 where none does).
+RankProvider routed_rank(const RoutingDecision& decision);
 
 }  // namespace pwmerge

@@ -106,6 +106,8 @@ double ssr_relative_output_error(const SsrModuleStats& stats, const Eigen::Matri
 // and the relative output error on the calibration data of ssr, ta and wa at lambda 1.
 // `stats` must outlive the provider.
 UpdateProvider ssr_merge_update(const ExpertBank& bank, const SsrStatistics& stats, const MergeOptions& options);
+// Its ranks: sum r_t per module (B_c R keeps the unified subspace, whatever m and n are).
+RankProvider ssr_merge_rank();
 
 // What a summary says about an SSR compile, from its module reports: "modules_without_tokens"
 // (those that fell back to R = I) and "relative_output_error" of ssr, ta and wa over all

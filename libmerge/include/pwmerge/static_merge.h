@@ -20,13 +20,20 @@
 namespace pwmerge {
 
 using UpdateProvider = std::function<ModuleUpdate(const BankModule&)>;
+// The rank of the low-rank update a provider returns for a module, known before computing it
+// (an adapter's header is written first). Empty: the Core Space rank min(sum r_t, m, n).
+using RankProvider = std::function<std::uint64_t(const BankModule&)>;
 
 UpdateProvider static_merge_update(const ExpertBank& bank, const MergeOptions& options);
+// The ranks static_merge_update gives: linear methods leave out zero-weight experts.
+RankProvider static_merge_rank(const ExpertBank& bank, const MergeOptions& options);
 
 // sum_t c_t B_t A_t over the experts that adapt `module`, as stacked factors
 // B = [c_1 B_1 .. c_K B_K], A = [A_1; ..; A_K] in expert order; experts with c_t = 0 are left
 // out (not written as zero columns). `coefficients` has one entry per bank expert.
 LowRankUpdate weighted_factor_sum(const ExpertBank& bank, const BankModule& module, const std::vector<double>& coefficients);
+// Its rank: the summed ranks of the experts with c_t != 0 that adapt `module`.
+std::uint64_t weighted_factor_rank(const BankModule& module, const std::vector<double>& coefficients);
 
 // The dense weight-space reference of a linear merge, sum_t c_t B_t A_t computed directly.
 Eigen::MatrixXd weight_space_update(const ExpertBank& bank, const BankModule& module, const MergeOptions& options);
