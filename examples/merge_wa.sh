@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Walk-through on a bank pwmerge synthesises itself: a GR00T-N1.5-shaped base (tiny widths)
-# and four LoRA experts, merged by weighted averaging into one checkpoint, then verified.
+# and four LoRA experts, merged by weighted averaging into one checkpoint, then verified; then
+# the paper's context-guided sparse merge on the bank's synthetic routing episodes.
 # Usage: examples/merge_wa.sh [OUT_DIR]   (needs a built tree: scripts/build.sh)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -10,7 +11,7 @@ rm -rf "$out"
 mkdir -p "$out"
 
 echo "== 1. synthesise a base checkpoint and 4 experts (gr00t-n1.5-tiny, all-linear, rank 8)"
-"$pwmerge" synth --profile gr00t-n1.5-tiny --experts 4 --out "$out/bank"
+"$pwmerge" synth --profile gr00t-n1.5-tiny --experts 4 --contexts 24 --out "$out/bank"
 
 echo "== 2. what an expert holds"
 "$pwmerge" inspect "$out/bank/experts/expert-00"
@@ -24,4 +25,11 @@ echo "== 4. verify: manifest hashes and the frozen interface against the base"
 echo "== 5. the same merge as one PEFT adapter (no base needed)"
 "$pwmerge" static --method wa --experts-dir "$out/bank/experts" --format adapter --out "$out/merged-wa-adapter"
 "$pwmerge" inspect "$out/merged-wa-adapter"
-echo "done: merged checkpoint in $out/merged-wa"
+echo "== 6. route 24 labelled episodes: scores on the key projections, adaptive expert sets"
+"$pwmerge" route --experts-dir "$out/bank/experts" --context "$out/bank/contexts.safetensors" | tail -n 5
+
+echo "== 7. compile episode 0's merged policy and verify it"
+"$pwmerge" route --experts-dir "$out/bank/experts" --context "$out/bank/contexts.safetensors" --episode 0 \
+  --base "$out/bank/base" --out "$out/routed-episode-0"
+"$pwmerge" verify --base "$out/bank/base" "$out/routed-episode-0"
+echo "done: merged checkpoint in $out/merged-wa, episode 0's routed policy in $out/routed-episode-0"
