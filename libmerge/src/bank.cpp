@@ -3,6 +3,7 @@
 #include <pwmerge/error.h>
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <filesystem>
 #include <map>
@@ -13,15 +14,28 @@ namespace {
 
 using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
-Eigen::MatrixXd read_factor(const SafetensorsFile& file, const TensorInfo& t) {
-  std::vector<double> values(static_cast<std::size_t>(t.numel()));
-  decode_to_double(t.dtype, file.data(t), values);
-  for (std::size_t i = 0; i < values.size(); ++i)
-    if (!std::isfinite(values[i]))
-      throw Error(ErrorCategory::kNumeric, file.path(), t.name, Error::kNoOffset,
-                  "element " + std::to_string(i) + " is " + std::to_string(values[i]) + "; LoRA factors must be finite");
-  file.release(t);
-  return Eigen::Map<const RowMajor>(values.data(), static_cast<Eigen::Index>(t.shape[0]), static_cast<Eigen::Index>(t.shape[1]));
+// True when no value is NaN or infinite: an all-ones exponent, tested on the bits so that the
+// loop vectorises (std::isfinite in a loop does not).
+bool all_finite(std::span<const double> values) {
+  constexpr std::uint64_t kExponent = 0x7ff0000000000000ull;
+  std::uint64_t bad = 0;
+  for (const double v : values) bad |= (std::bit_cast<std::uint64_t>(v) & kExponent) == kExponent;
+  return bad == 0;
+}
+
+RowMajor read_factor(const SafetensorsFile& file, const TensorInfo& t) {
+  RowMajor values(static_cast<Eigen::Index>(t.shape[0]), static_cast<Eigen::Index>(t.shape[1]));
+  const std::span<double> flat(values.data(), static_cast<std::size_t>(values.size()));
+  // pread into a buffer rather than faulting the mapping in page by page (costly in a VM).
+  std::vector<std::byte> bytes(static_cast<std::size_t>(t.byte_size()));
+  file.read_into(t, bytes);
+  decode_to_double(t.dtype, bytes, flat);
+  if (!all_finite(flat))
+    for (std::size_t i = 0; i < flat.size(); ++i)
+      if (!std::isfinite(flat[i]))
+        throw Error(ErrorCategory::kNumeric, file.path(), t.name, Error::kNoOffset,
+                    "element " + std::to_string(i) + " is " + std::to_string(flat[i]) + "; LoRA factors must be finite");
+  return values;
 }
 
 }  // namespace
@@ -115,10 +129,10 @@ ExpertBank ExpertBank::build(std::vector<PeftAdapter> experts, const Checkpoint*
 
 ExpertFactors ExpertBank::load(const BankModule& module, const ModuleEntry& entry) const {
   const PeftAdapter& e = experts_[entry.expert];
-  Eigen::MatrixXd lora_a = read_factor(e.weights(), *entry.lora->a);  // r x in
-  Eigen::MatrixXd lora_b = read_factor(e.weights(), *entry.lora->b);  // out x r
+  const RowMajor lora_a = read_factor(e.weights(), *entry.lora->a);  // r x in
+  const RowMajor lora_b = read_factor(e.weights(), *entry.lora->b);  // out x r
   if (module.fan_in_fan_out) return {entry.scale * lora_a.transpose(), lora_b.transpose()};
-  return {entry.scale * lora_b, std::move(lora_a)};
+  return {entry.scale * lora_b, lora_a};
 }
 
 std::vector<std::string> ExpertBank::modules_of(std::size_t expert) const {

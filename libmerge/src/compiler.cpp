@@ -15,6 +15,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <future>
 #include <map>
 #include <set>
 #include <unordered_map>
@@ -112,10 +113,11 @@ Buffer fold_into(std::span<float> w, const BankModule& module, const ModuleUpdat
   return out;
 }
 
-std::vector<std::byte> encode_f32(const RowMajorD& m) {
-  const RowMajorF f = m.cast<float>();
-  std::vector<std::byte> out(static_cast<std::size_t>(f.size()) * 4);
-  std::memcpy(out.data(), f.data(), out.size());
+// A matrix expression as row-major F32 bytes, cast element by element (no intermediate copy).
+template <typename Expr>
+std::vector<std::byte> encode_f32(const Eigen::MatrixBase<Expr>& m) {
+  std::vector<std::byte> out(static_cast<std::size_t>(m.size()) * 4);
+  Eigen::Map<RowMajorF>(reinterpret_cast<float*>(out.data()), m.rows(), m.cols()) = m.template cast<float>();
   return out;
 }
 
@@ -164,10 +166,21 @@ class Compilation {
       const std::string relative = request_.lambdas.size() == 1 ? "" : lambda_folder_name(lambda);
       variants_.push_back({lambda, relative, fs::path(stage.staging()) / relative});
     }
-    // Inputs are hashed first: files copied verbatim then reuse the digest of their source.
-    const Json inputs = hash_inputs();
+    // The inputs are hashed on a thread of their own while the outputs are computed and
+    // written (the writer is mostly waiting on I/O); files copied verbatim then take the
+    // digest of their source. If writing fails, the hashing thread is joined before unwinding.
+    std::future<HashedInputs> hashing = std::async(std::launch::async, [this] { return hash_inputs(); });
+    struct JoinOnExit {
+      std::future<HashedInputs>& f;
+      ~JoinOnExit() { if (f.valid()) f.wait(); }
+    } join_on_exit{hashing};
     if (options_.format == OutputFormat::kCheckpoint) write_checkpoints(stage);
     else write_adapters(stage);
+    HashedInputs hashed = hashing.get();
+    const Json& inputs = hashed.manifest;
+    for (auto& [path, digest] : hashed.digests) digests_.emplace(path, std::move(digest));
+    for (const auto& [source, destination] : copies_)
+      if (const auto it = digests_.find(source); it != digests_.end()) digests_[destination] = it->second;
     std::sort(report_.modules.begin(), report_.modules.end(),
               [](const ModuleReport& a, const ModuleReport& b) { return a.module < b.module; });
     for (const auto& v : variants_) {
@@ -195,8 +208,7 @@ class Compilation {
   // Copies and text files written through these two record their digests for the manifest.
   void copy(const std::string& source, const std::string& destination) {
     copy_file_verbatim(source, destination);
-    const auto it = digests_.find(source);
-    if (it != digests_.end()) digests_[destination] = it->second;
+    copies_.emplace_back(source, destination);  // takes the source's digest once inputs are hashed
   }
   void text(const std::string& destination, const std::string& content) {
     digests_[destination] = write_text_file_hashed(destination, content);
@@ -238,9 +250,9 @@ class Compilation {
     r.report = {module.module, update.rank(), truncation.dropped_energy_fraction, merged.diagnostics};
     for (const auto& v : variants_) {
       // PEFT's convention: Linear stores lora_B [out, k] @ lora_A [k, in]; Conv1D the transpose.
-      const RowMajorD b = v.lambda * update.b, a = update.a;
-      if (module.fan_in_fan_out) r.factors.emplace_back(encode_f32(b.transpose()), encode_f32(a.transpose()));
-      else r.factors.emplace_back(encode_f32(a), encode_f32(b));
+      const auto b = v.lambda * update.b;
+      if (module.fan_in_fan_out) r.factors.emplace_back(encode_f32(b.transpose()), encode_f32(update.a.transpose()));
+      else r.factors.emplace_back(encode_f32(update.a), encode_f32(b));
     }
     return r;
   }
@@ -481,19 +493,28 @@ class Compilation {
     return proof;
   }
 
-  Json hash_inputs() {
-    Json inputs = Json::object();
-    auto hash_folder = [this](const std::string& folder) {
-      const std::vector<std::string> files = files_below(folder);
-      const Json list = hash_files(pool_, folder, files, digests_);
-      for (std::size_t i = 0; i < files.size(); ++i) digests_[(fs::path(folder) / files[i]).string()] = list[i]["sha256"];
+  struct HashedInputs {
+    Json manifest;                                         // "base" and "experts" file lists
+    std::unordered_map<std::string, std::string> digests;  // absolute path -> sha256
+  };
+  // Reads only the inputs (never digests_ or the pool, which the writer uses meanwhile).
+  HashedInputs hash_inputs() const {
+    HashedInputs out;
+    auto hash_folder = [&out](const std::string& folder) {
+      Json list = Json::array();
+      for (const auto& rel : files_below(folder)) {
+        const fs::path path = fs::path(folder) / rel;
+        const std::string digest = sha256_file(path.string());
+        list.push_back({{"path", rel}, {"bytes", fs::file_size(path)}, {"sha256", digest}});
+        out.digests[path.string()] = digest;
+      }
       return list;
     };
-    if (request_.base) inputs["base"] = {{"files", hash_folder(request_.base->folder())}};
+    if (request_.base) out.manifest["base"] = {{"files", hash_folder(request_.base->folder())}};
     Json experts = Json::array();
     for (const auto& e : request_.bank->experts()) experts.push_back({{"name", e.name()}, {"files", hash_folder(e.folder())}});
-    inputs["experts"] = experts;
-    return inputs;
+    out.manifest["experts"] = experts;
+    return out;
   }
 
   VariantReport write_manifest(StagedDirectory& stage, const Variant& v, const Json& inputs, const Json& interface) {
@@ -536,6 +557,7 @@ class Compilation {
   std::size_t done_modules_ = 0;
   std::optional<std::vector<FrozenDigest>> base_frozen_digests_;
   std::unordered_map<std::string, std::string> digests_;  // absolute path -> sha256
+  std::vector<std::pair<std::string, std::string>> copies_;  // (source, destination) copied verbatim
   CompileReport report_;
 };
 
