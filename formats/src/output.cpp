@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <future>
 #include <vector>
 #include <fcntl.h>
 #include <stdlib.h>
@@ -17,6 +18,7 @@ namespace fs = std::filesystem;
 namespace {
 
 constexpr std::size_t kBufferBytes = 1 << 20;
+constexpr std::size_t kParallelHashBytes = 4 << 20;
 
 std::string errno_text() { return std::strerror(errno); }
 
@@ -66,15 +68,31 @@ void OutputFile::hash(std::span<const std::byte> bytes) {
 
 void OutputFile::write(std::span<const std::byte> bytes) {
   PWM_ASSERT(fd_ >= 0);
-  hash(bytes);
   written_ += bytes.size();
   if (buffer_.size() + bytes.size() <= kBufferBytes) {
+    hash(bytes);
     buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
     return;
   }
   flush_buffer();
-  if (bytes.size() >= kBufferBytes) write_all(fd_, bytes.data(), bytes.size(), path_);
-  else buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+  if (bytes.size() < kBufferBytes) {
+    hash(bytes);
+    buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+  } else if (!hasher_ || bytes.size() < kParallelHashBytes) {
+    hash(bytes);
+    write_all(fd_, bytes.data(), bytes.size(), path_);
+  } else {
+    // A large tensor: hashing it and copying it into the page cache both only read `bytes`,
+    // so they overlap (bytes still reach the hash in file order: everything before is hashed).
+    std::future<void> hashing = std::async(std::launch::async, [this, bytes] { hasher_->update(bytes); });
+    try {
+      write_all(fd_, bytes.data(), bytes.size(), path_);
+    } catch (...) {
+      hashing.wait();
+      throw;
+    }
+    hashing.get();
+  }
 }
 
 void OutputFile::write(std::string_view text) {
