@@ -23,8 +23,10 @@ Command add_verify(CLI::App& app) {
                           {"frozen_files_checked", report.frozen_files_checked}};
               std::printf("%s\n", out.dump(2).c_str());
             } else if (report.ok()) {
-              std::printf("verified %s: %zu files match the manifest, %zu frozen tensors and %zu frozen files identical to the base\n",
-                          merged->c_str(), report.files_checked, report.frozen_tensors_checked, report.frozen_files_checked);
+              const auto plural = [](std::size_t n) { return n == 1 ? "" : "s"; };
+              std::printf("verified %s: %zu files match the manifest, %zu frozen tensor%s and %zu frozen file%s identical to the base\n",
+                          merged->c_str(), report.files_checked, report.frozen_tensors_checked, plural(report.frozen_tensors_checked),
+                          report.frozen_files_checked, plural(report.frozen_files_checked));
             } else {
               for (const auto& p : report.problems) std::fprintf(stderr, "pwmerge: verify: %s\n", p.c_str());
             }
