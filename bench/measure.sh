@@ -1,4 +1,27 @@
-# Sourced by the bench scripts. Needs $work (the work folder).
+# Sourced by the bench scripts, which set $work (the work folder) and $pwmerge first.
+#
+# prepare_work NEED_MB: refuses a missing binary or /usr/bin/time, an existing $work and a
+# disk with less than NEED_MB free (exit 2), creates $work and removes it at exit unless KEEP=1.
+prepare_work() {
+  local script need_mb avail_kb
+  script=$(basename "$0")
+  need_mb="$1"
+  [[ -x "$pwmerge" ]] || { echo "$script: no pwmerge binary at $pwmerge (build first or set PWMERGE)" >&2; exit 2; }
+  [[ -x /usr/bin/time ]] || { echo "$script: /usr/bin/time is missing (Debian package 'time')" >&2; exit 2; }
+  if [[ -e "$work" ]]; then
+    echo "$script: $work exists; remove it or pass another folder" >&2
+    exit 2
+  fi
+  mkdir -p "$work"
+  avail_kb=$(df -Pk "$work" | awk 'NR==2 {print $4}')
+  if (( avail_kb / 1024 < need_mb )); then
+    echo "$script: only $((avail_kb / 1024)) MB free under $work; the run needs about $need_mb MB" >&2
+    rmdir "$work"
+    exit 2
+  fi
+  trap 'if [[ "${KEEP:-0}" != 1 ]]; then rm -rf "$work"; fi' EXIT
+}
+
 # measure NAME COMMAND...: runs COMMAND under /usr/bin/time -v, stdout to $work/NAME.out, and
 # appends a markdown row "| NAME | wall s | user+sys s | max RSS MB |" to the array rows.
 rows=()

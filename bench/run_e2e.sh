@@ -16,24 +16,9 @@ work="${1:-/tmp/pwmerge-bench}"
 pwmerge="${PWMERGE:-$here/../build/cli/pwmerge}"
 threads="${THREADS:-0}"
 
-[[ -x "$pwmerge" ]] || { echo "run_e2e.sh: no pwmerge binary at $pwmerge (build first or set PWMERGE)" >&2; exit 2; }
-[[ -x /usr/bin/time ]] || { echo "run_e2e.sh: /usr/bin/time is missing (Debian package 'time')" >&2; exit 2; }
-if [[ -e "$work" ]]; then
-  echo "run_e2e.sh: $work exists; remove it or pass another folder" >&2
-  exit 2
-fi
-mkdir -p "$work"
-avail_kb=$(df -Pk "$work" | awk 'NR==2 {print $4}')
-if (( avail_kb < 4 * 1024 * 1024 )); then
-  echo "run_e2e.sh: only $((avail_kb / 1024)) MB free under $work; the run needs about 4 GB" >&2
-  rmdir "$work"
-  exit 2
-fi
-cleanup() { if [[ "${KEEP:-0}" != 1 ]]; then rm -rf "$work"; fi; }
-trap cleanup EXIT
-
 # shellcheck source=measure.sh
 source "$here/measure.sh"
+prepare_work 4096
 
 measure "synth (18 experts, full size, 40 contexts)" "$pwmerge" synth --profile gr00t-n1.5 --experts 18 --layout all-linear --rank 8 \
   --base-dtype bf16 --contexts 40 --out "$work/bank"

@@ -17,26 +17,11 @@ pwmerge="${PWMERGE:-$here/../build/cli/pwmerge}"
 threads="${THREADS:-0}"
 tokens="${TOKENS:-49 245}"
 
-[[ -x "$pwmerge" ]] || { echo "run_ssr.sh: no pwmerge binary at $pwmerge (build first or set PWMERGE)" >&2; exit 2; }
-[[ -x /usr/bin/time ]] || { echo "run_ssr.sh: /usr/bin/time is missing (Debian package 'time')" >&2; exit 2; }
-if [[ -e "$work" ]]; then
-  echo "run_ssr.sh: $work exists; remove it or pass another folder" >&2
-  exit 2
-fi
-mkdir -p "$work"
-largest=0
-for t in $tokens; do (( t > largest )) && largest=$t; done
-need_mb=$(( 2500 + largest * 11 ))  # bank + one raw file + outputs
-avail_kb=$(df -Pk "$work" | awk 'NR==2 {print $4}')
-if (( avail_kb / 1024 < need_mb )); then
-  echo "run_ssr.sh: only $((avail_kb / 1024)) MB free under $work; the run needs about $need_mb MB" >&2
-  rmdir "$work"
-  exit 2
-fi
-cleanup() { if [[ "${KEEP:-0}" != 1 ]]; then rm -rf "$work"; fi; }
-trap cleanup EXIT
 # shellcheck source=measure.sh
 source "$here/measure.sh"
+largest=0
+for t in $tokens; do (( t > largest )) && largest=$t; done
+prepare_work $(( 2500 + largest * 11 ))  # bank + one raw file + outputs
 
 for t in $tokens; do
   rm -rf "$work/bank"

@@ -2,7 +2,6 @@
 
 #include "common.h"
 
-#include <filesystem>
 
 namespace pwmerge::cli {
 
@@ -30,13 +29,7 @@ RouterOptions router_options_from(const RouterArgs& args) {
 
 std::vector<std::string> expert_names(const ExpertBank& bank) {
   std::vector<std::string> names;
-  for (const auto& expert : bank.experts()) {
-    // lexically_normal keeps a trailing separator as an empty last element; the parent then
-    // names the folder.
-    std::filesystem::path p = std::filesystem::path(expert.folder()).lexically_normal();
-    if (p.filename().empty()) p = p.parent_path();
-    names.push_back(p.filename().string());
-  }
+  for (const auto& expert : bank.experts()) names.push_back(expert.name());  // the folder's base name
   return names;
 }
 

@@ -12,8 +12,6 @@ namespace {
   throw_tensor_error(ErrorCategory::kFormat, path, tensor, detail);
 }
 
-std::uint64_t element_bytes(Dtype dtype) { return dtype_bits(dtype) / 8; }
-
 }  // namespace
 
 const LayerContext* EpisodeContext::find(const std::string& layer) const {
@@ -92,8 +90,8 @@ EpisodeContext ContextFile::episode(std::uint64_t episode) const {
   EpisodeContext out;
   out.tokens = tokens_;
   for (const auto& l : layers_) {
-    const std::uint64_t count = tokens_ * l.width;  // bounded by the tensor's validated size
-    const std::uint64_t bytes = count * element_bytes(l.tensor->dtype);
+    const std::uint64_t count = tokens_ * l.width;                 // bounded by the tensor's validated size
+    const std::uint64_t bytes = l.tensor->byte_size() / episodes_;  // one episode's slice
     std::vector<std::byte> raw(bytes);
     file_.read_into(*l.tensor, raw, episode * bytes);
     LayerContext layer{l.layer, l.width, std::vector<float>(count)};

@@ -9,6 +9,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <filesystem>
 
 namespace pwmerge::test {
@@ -99,6 +100,7 @@ TEST(RealAdapterRoute, GemmaQueryProjectionScoresEqualTheDenseDefinition) {
   for (Eigen::Index p = 0; p < tokens.cols(); ++p)
     for (Eigen::Index i = 0; i < width; ++i) context.layers[0].values.push_back(static_cast<float>(tokens(i, p)));
   const auto e = router.score(context);
+  std::vector<double> totals(names.size(), 0.0);
   for (std::size_t t = 0; t < names.size(); ++t)
     for (std::size_t l = 0; l < 3; ++l) {
       const std::string& module = router.layers()[l].name;
@@ -108,12 +110,16 @@ TEST(RealAdapterRoute, GemmaQueryProjectionScoresEqualTheDenseDefinition) {
                                  read_matrix(reference[t].weights(), m->a->name);
       const double expected = (dw * tokens).squaredNorm() / (dw.squaredNorm() * tokens.squaredNorm());
       EXPECT_NEAR(e[t][l], expected, 1e-5 * expected) << names[t] << " " << module;
+      totals[t] += expected;
     }
-  // The weights of the decision form a distribution.
+  // The decision ranks and weights by the dense totals: the leader is the dense argmax, and
+  // its weight is its total over the selected experts' totals.
   const RoutingDecision d = router.route(context);
-  double total = 0;
-  for (double w : d.weights) total += w;
-  EXPECT_NEAR(total, 1.0, 1e-12);
+  const std::size_t leader = static_cast<std::size_t>(std::max_element(totals.begin(), totals.end()) - totals.begin());
+  EXPECT_EQ(d.ranking.front(), leader);
+  double selected_total = 0;
+  for (std::size_t t : d.selected) selected_total += totals[t];
+  EXPECT_NEAR(d.weights.front(), totals[leader] / selected_total, 1e-5);
 }
 
 TEST(RealAdapterMerge, Gpt2FanInFanOutStaysInConv1dLayout) {
