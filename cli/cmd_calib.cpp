@@ -26,7 +26,7 @@ int run_reduce(const ReduceArgs& args) {
   if (!args.force && std::filesystem::exists(std::filesystem::symlink_status(args.out, ec)))
     throw UsageError("--out " + args.out + " exists; pass --force to replace it");
   std::vector<PeftAdapter> adapters;
-  for (const auto& f : expert_folders(args.experts, args.experts_dir)) adapters.push_back(PeftAdapter::open(f));
+  for (const auto& f : expert_folders(args.experts, args.experts_dir)) adapters.push_back(f.open());
   const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
   SsrStatistics stats;
   {

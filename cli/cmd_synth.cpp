@@ -12,6 +12,7 @@ Command add_synth(CLI::App& app) {
   auto options = std::make_shared<SynthOptions>();
   auto layout = std::make_shared<std::string>("all-linear");
   auto dtype = std::make_shared<std::string>("bf16");
+  auto interface = std::make_shared<std::string>("shared");
   auto json = std::make_shared<bool>(false);
   cmd->add_option("--profile", options->profile, "Shapes: gr00t-n1.5 (real sizes) or gr00t-n1.5-tiny (widths / 16)")
       ->check(CLI::IsMember({"gr00t-n1.5", "gr00t-n1.5-tiny"}))->capture_default_str();
@@ -20,6 +21,10 @@ Command add_synth(CLI::App& app) {
   cmd->add_option("--alpha", options->alpha, "LoRA alpha (scale alpha/r)")->capture_default_str();
   cmd->add_option("--layout", *layout, "all-linear: 120 modules (q,k,v,out,ff); qkv: 60 modules (the public GR00T script)")
       ->check(CLI::IsMember({"all-linear", "qkv"}))->capture_default_str();
+  cmd->add_option("--interface", *interface,
+                  "shared: every expert post-trained under one normalization (mergeable); task-specific: the paper's ablation "
+                  "bank, each expert with its own statistics and a trained action encoder/decoder (merging it is refused)")
+      ->check(CLI::IsMember({"shared", "task-specific"}))->capture_default_str();
   cmd->add_option("--base-dtype", *dtype, "Base checkpoint dtype")->check(CLI::IsMember({"f32", "bf16"}))->capture_default_str();
   cmd->add_option("--seed", options->seed, "Random seed (output is deterministic for a seed)")->capture_default_str();
   cmd->add_option("--contexts", options->contexts,
@@ -34,6 +39,7 @@ Command add_synth(CLI::App& app) {
   return {cmd, [=] {
             options->layout = *layout == "qkv" ? SynthLayout::kQkv : SynthLayout::kAllLinear;
             options->base_dtype = *dtype == "f32" ? Dtype::kF32 : Dtype::kBF16;
+            options->interface = *interface == "task-specific" ? SynthInterface::kTaskSpecific : SynthInterface::kShared;
             std::string error;
             if (!options->is_valid(&error)) throw UsageError(error);
             Stopwatch clock;

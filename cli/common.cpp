@@ -14,10 +14,13 @@
 
 namespace pwmerge::cli {
 
-std::vector<std::string> expert_folders(const std::vector<std::string>& experts, const std::string& experts_dir) {
+std::vector<ExpertSource> expert_folders(const std::vector<std::string>& experts, const std::string& experts_dir) {
   if (!experts.empty() && !experts_dir.empty()) throw UsageError("--expert and --experts-dir exclude each other");
   if (experts.empty() && experts_dir.empty()) throw UsageError("give the experts with --expert DIR (repeated) or --experts-dir DIR");
-  return experts.empty() ? list_expert_folders(experts_dir) : experts;
+  if (experts.empty()) return list_expert_folders(experts_dir);
+  std::vector<ExpertSource> out;
+  for (const auto& e : experts) out.push_back(parse_expert_argument(e));
+  return out;
 }
 
 Json ResourceUse::to_json() const { return {{"wall_s", wall_s}, {"cpu_s", cpu_s}, {"peak_rss_bytes", peak_rss_bytes}}; }

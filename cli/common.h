@@ -1,6 +1,7 @@
 // Shared pieces of the pwmerge subcommands: exit codes, option parsing helpers, resource use.
 #pragma once
 
+#include <pwmerge/bank.h>
 #include <pwmerge/formats/json.h>
 
 #include <CLI/CLI.hpp>
@@ -22,8 +23,8 @@ struct UsageError : std::runtime_error {
 };
 
 
-// Expert folders from --expert (repeated) or --experts-dir.
-std::vector<std::string> expert_folders(const std::vector<std::string>& experts, const std::string& experts_dir);
+// The experts from --expert NAME=DIR | DIR (repeated) or --experts-dir.
+std::vector<ExpertSource> expert_folders(const std::vector<std::string>& experts, const std::string& experts_dir);
 
 struct ResourceUse {
   double wall_s = 0, cpu_s = 0;

@@ -2,14 +2,17 @@
 
 #include "common.h"
 
+#include <pwmerge/formats/hf_cache.h>
+
 #include <filesystem>
 
 namespace pwmerge::cli {
 
 void add_bank_options(CLI::App* cmd, BankArgs& args, const std::string& base_help) {
-  cmd->add_option("--base", args.base, base_help);
-  cmd->add_option("--expert", args.experts, "Expert adapter folder (repeat for each expert)");
-  cmd->add_option("--experts-dir", args.experts_dir, "Folder whose subfolders (name order) are the experts");
+  cmd->add_option("--base", args.base, base_help + " (a folder, or a Hub id org/name[@rev] found in the local Hugging Face cache)");
+  cmd->add_option("--expert", args.experts,
+                  "Expert: NAME=DIR or DIR, an adapter folder or a trainer's run folder (repeat for each expert; DIR may be a Hub id)");
+  cmd->add_option("--experts-dir", args.experts_dir, "Folder whose subfolders (name order) are the experts; each must hold adapter_config.json");
   cmd->add_option("--interface", args.interface, "Frozen action interface: auto, none, gr00t-n1.5 or a profile JSON file")
       ->capture_default_str();
   cmd->add_flag("--allow-interface-changes", args.allow_interface_changes,
@@ -21,21 +24,21 @@ BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::
   const auto folders = expert_folders(args.experts, args.experts_dir);
   if (validate_count) validate_count(folders.size());
   BankInputs in;
-  if (!args.base.empty()) in.base.emplace(Checkpoint::open(args.base));
+  const std::string base_folder = resolve_model_path(args.base);  // a folder or a Hub id
+  if (!base_folder.empty()) in.base.emplace(Checkpoint::open(base_folder));
   std::vector<PeftAdapter> adapters;
-  for (const auto& f : folders) adapters.push_back(PeftAdapter::open(f));
+  for (const auto& f : folders) adapters.push_back(f.open());
   std::vector<const PeftAdapter*> adapter_ptrs;
   for (const auto& a : adapters) adapter_ptrs.push_back(&a);
 
-  const std::string* base_folder = args.base.empty() ? nullptr : &args.base;
-  in.profile = resolve_profile(args.interface, base_folder, adapter_ptrs);
+  in.profile = resolve_profile(args.interface, base_folder.empty() ? nullptr : &base_folder, adapter_ptrs);
   in.interface_checks_disabled = args.allow_interface_changes;
   if (args.allow_interface_changes) {
     log_line("WARNING: --allow-interface-changes: experts may change the frozen action interface (" + in.profile.name +
              "); the merged policy's normalization statistics, action encoder or decoder may then differ from the base's,");
     log_line("WARNING: and the manifest will say so. Merged policies whose action interface drifts are known to fail.");
   } else {
-    check_experts(in.profile, base_folder, in.base_ptr(), adapter_ptrs);
+    check_experts(in.profile, in.base_ptr(), adapter_ptrs);
   }
   in.bank = std::make_unique<ExpertBank>(ExpertBank::build(std::move(adapters), in.base_ptr()));
   return in;

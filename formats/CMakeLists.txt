@@ -12,7 +12,9 @@ add_library(pwmerge_formats
   src/gr00t_metadata.cpp
   src/context_file.cpp
   src/sha256.cpp
-  src/calibration.cpp)
+  src/calibration.cpp
+  src/folder.cpp
+  src/hf_cache.cpp)
 add_library(pwmerge::formats ALIAS pwmerge_formats)
 target_include_directories(pwmerge_formats PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)

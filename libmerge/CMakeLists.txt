@@ -16,6 +16,7 @@ add_library(pwmerge_merge
   src/router.cpp
   src/synth.cpp
   src/synth_calib.cpp
+  src/synth_metadata.cpp
   src/ssr.cpp
   src/ssr_calibration.cpp)
 add_library(pwmerge::merge ALIAS pwmerge_merge)

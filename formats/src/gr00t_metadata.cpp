@@ -57,6 +57,8 @@ Gr00tMetadata parse_gr00t_metadata(const Json& document, const std::string& sour
 Gr00tMetadata read_gr00t_metadata(const std::string& path) { return parse_gr00t_metadata(read_json_file(path), path); }
 
 std::string first_metadata_difference(const Json& a, const Json& b) {
+  // 1 and 1.0 are one value: Python writes whichever the statistics happened to be.
+  if (a.is_number() && b.is_number()) return a == b ? "" : "(value)";
   if (a.type() != b.type()) return "(type)";
   if (a.is_object()) {
     for (const auto& [k, v] : a.items()) {

@@ -263,7 +263,29 @@ AdapterConfig read_adapter_config(const std::string& path) { return parse_adapte
 PeftAdapter::PeftAdapter(std::string folder, AdapterConfig config, SafetensorsFile weights)
     : folder_(std::move(folder)), config_(std::move(config)), weights_(std::move(weights)) {}
 
-PeftAdapter PeftAdapter::open(const std::string& folder) {
+std::string default_expert_name(const std::string& folder) {
+  fs::path p = fs::path(folder).lexically_normal();
+  if (!p.has_filename() && p.has_parent_path()) p = p.parent_path();
+  std::string name = p.filename().string();
+  if (name == "." || name == "..") name = fs::absolute(p).lexically_normal().filename().string();
+  const std::string_view step = std::string_view(name).substr(std::min<std::size_t>(name.size(), 11));
+  const bool checkpoint = name.rfind("checkpoint-", 0) == 0 && !step.empty() &&
+                          std::all_of(step.begin(), step.end(), [](char c) { return c >= '0' && c <= '9'; });
+  if (checkpoint) {
+    const std::string run = fs::absolute(p).lexically_normal().parent_path().filename().string();
+    if (!run.empty()) name = run + "-" + name;
+  }
+  return name;
+}
+
+bool is_safe_expert_name(std::string_view name) {
+  if (name.empty() || name.size() > 128) return false;
+  auto alnum = [](char c) { return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9'); };
+  if (!alnum(name.front())) return false;
+  return std::all_of(name.begin(), name.end(), [&](char c) { return alnum(c) || c == '.' || c == '_' || c == '-'; });
+}
+
+PeftAdapter PeftAdapter::open(const std::string& folder, std::string name) {
   std::error_code ec;
   if (!fs::is_directory(folder, ec)) throw_error(ErrorCategory::kIo, folder, "is not an adapter folder");
   const std::string config_path = (fs::path(folder) / kAdapterConfigName).string();
@@ -275,9 +297,11 @@ PeftAdapter PeftAdapter::open(const std::string& folder) {
     throw_error(ErrorCategory::kFormat, folder, "has no " + std::string(kAdapterWeightsName));
   }
   PeftAdapter adapter(folder, read_adapter_config(config_path), SafetensorsFile::open(weights_path));
-  std::string base = fs::path(folder).lexically_normal().filename().string();
-  if (base.empty()) base = fs::path(folder).lexically_normal().parent_path().filename().string();
-  adapter.name_ = base;
+  adapter.name_ = name.empty() ? default_expert_name(folder) : std::move(name);
+  if (!is_safe_expert_name(adapter.name_))
+    throw_error(ErrorCategory::kUsage, folder,
+                "expert name '" + adapter.name_ + "' is not safe in file and tensor names (a letter or digit, then letters, digits, "
+                "'.', '_' or '-'); name it with --expert NAME=DIR");
 
   const AdapterConfig& cfg = adapter.config_;
   auto problem = [&](const std::string& tensor, const std::string& message) {

@@ -1,6 +1,7 @@
 #include <pwmerge/bank.h>
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/hf_cache.h>
 
 #include <algorithm>
 #include <bit>
@@ -46,13 +47,37 @@ std::uint64_t BankModule::total_rank() const {
   return r;
 }
 
-std::vector<std::string> list_expert_folders(const std::string& folder) {
+ExpertSource parse_expert_argument(const std::string& argument) {
+  std::error_code ec;
+  const auto eq = argument.find('=');
+  if (eq != std::string::npos && !fs::exists(argument, ec)) {
+    const std::string name = argument.substr(0, eq);
+    if (!is_safe_expert_name(name))
+      throw_error(ErrorCategory::kUsage, argument,
+                  "expert name '" + name + "' is not safe in file and tensor names (a letter or digit, then letters, digits, '.', '_' or '-')");
+    return {name, resolve_model_path(argument.substr(eq + 1))};
+  }
+  const std::string folder = resolve_model_path(argument);
+  if (folder != argument) {  // a Hub id: named after the repository
+    const std::string repo = parse_hub_id(argument)->repo;
+    return {repo.substr(repo.find('/') + 1), folder};
+  }
+  return {"", folder};
+}
+
+std::vector<ExpertSource> list_expert_folders(const std::string& folder) {
   std::error_code ec;
   if (!fs::is_directory(folder, ec)) throw_error(ErrorCategory::kIo, folder, "is not a folder of experts");
-  std::vector<std::string> out;
-  for (const auto& entry : fs::directory_iterator(folder, fs::directory_options::follow_directory_symlink))
-    if (fs::is_directory(entry.path(), ec)) out.push_back(entry.path().string());  // follows symlinks
-  std::sort(out.begin(), out.end());
+  std::vector<ExpertSource> out;
+  for (const auto& entry : fs::directory_iterator(folder, fs::directory_options::follow_directory_symlink)) {
+    if (!fs::is_directory(entry.path(), ec)) continue;  // follows symlinks; loose files are not experts
+    if (!fs::exists(entry.path() / kAdapterConfigName, ec))
+      throw_error(ErrorCategory::kUsage, entry.path().string(),
+                  "is a subfolder of --experts-dir without " + std::string(kAdapterConfigName) +
+                      "; every subfolder must be an expert (move it out, or list the experts with --expert)");
+    out.push_back({"", entry.path().string()});
+  }
+  std::sort(out.begin(), out.end(), [](const ExpertSource& a, const ExpertSource& b) { return a.folder < b.folder; });
   if (out.empty()) throw_error(ErrorCategory::kUsage, folder, "holds no expert folders");
   return out;
 }
@@ -72,7 +97,9 @@ ExpertBank ExpertBank::build(std::vector<PeftAdapter> experts, const Checkpoint*
     const PeftAdapter& e = bank.experts_[i];
     e.require_mergeable();
     if (auto [it, fresh] = seen_names.emplace(e.name(), i); !fresh)
-      throw_error(ErrorCategory::kUsage, e.folder(), "expert name '" + e.name() + "' is also the name of " + bank.experts_[it->second].folder());
+      throw_error(ErrorCategory::kUsage, e.folder(),
+                  "expert name '" + e.name() + "' is also the name of " + bank.experts_[it->second].folder() +
+                      "; give each expert its own name with --expert NAME=DIR");
   }
 
   std::map<std::string, BankModule> modules;

@@ -1,6 +1,7 @@
 #include <pwmerge/compiler.h>
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/output.h>
 #include <pwmerge/formats/safetensors_writer.h>
@@ -26,15 +27,6 @@ namespace {
 
 using RowMajorF = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using RowMajorD = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
-// Every regular file below `folder` (symlinks followed), as sorted relative paths.
-std::vector<std::string> files_below(const std::string& folder) {
-  std::vector<std::string> out;
-  for (const auto& entry : fs::recursive_directory_iterator(folder, fs::directory_options::follow_directory_symlink))
-    if (entry.is_regular_file()) out.push_back(fs::relative(entry.path(), folder).generic_string());
-  std::sort(out.begin(), out.end());
-  return out;
-}
 
 // sha256 of every listed file, from `known` (digests taken while writing, or of the identical
 // input a file was copied from) where possible, otherwise read in parallel on the pool.
@@ -152,6 +144,7 @@ class Compilation {
   Compilation(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress)
       : request_(request), options_(options), progress_(progress), pool_(options.resolved_threads()) {
     for (const auto& m : request.bank->modules()) by_tensor_.emplace(m.base_tensor, &m);
+    frozen_files_ = choose_frozen_files(request.profile, request.base ? &request.base->folder() : nullptr, request.bank->expert_pointers());
     // A sweep holds one result per value for every module in flight: keep fewer in flight.
     window_ = request.modules_in_flight       ? request.modules_in_flight
               : request.lambdas.size() > 1 ? pool_.size() + 1
@@ -176,6 +169,7 @@ class Compilation {
     } join_on_exit{hashing};
     if (options_.format == OutputFormat::kCheckpoint) write_checkpoints(stage);
     else write_adapters(stage);
+    for (const auto& v : variants_) copy_frozen_files(stage, v);
     HashedInputs hashed = hashing.get();
     const Json& inputs = hashed.manifest;
     for (auto& [path, digest] : hashed.digests) digests_.emplace(path, std::move(digest));
@@ -184,7 +178,6 @@ class Compilation {
     std::sort(report_.modules.begin(), report_.modules.end(),
               [](const ModuleReport& a, const ModuleReport& b) { return a.module < b.module; });
     for (const auto& v : variants_) {
-      copy_frozen_files_for_adapter(stage, v);
       const Json interface = prove_interface(v);
       report_.outputs.push_back(write_manifest(stage, v, inputs, interface));
     }
@@ -336,7 +329,8 @@ class Compilation {
     std::set<std::string> handled(base.shard_names().begin(), base.shard_names().end());
     handled.emplace(kIndexFileName);
     handled.emplace(kManifestName);
-    for (const auto& rel : files_below(base.folder()))
+    for (const auto& f : frozen_files_) handled.insert(f.file);  // copied by copy_frozen_files
+    for (const auto& rel : regular_files_below(base.folder()))
       if (!handled.count(rel))
         for (const auto& v : variants_) copy((fs::path(base.folder()) / rel).string(), path_in(stage, v, rel));
   }
@@ -433,22 +427,10 @@ class Compilation {
     for (const auto& v : variants_) text(path_in(stage, v, std::string(kAdapterConfigName)), config.dump(2) + "\n");
   }
 
-  // Frozen files travel with an adapter too, so the runtime loads the same normalization.
-  void copy_frozen_files_for_adapter(StagedDirectory& stage, const Variant& v) {
-    if (options_.format != OutputFormat::kAdapter) return;
-    for (const auto& file : request_.profile.frozen_files) {
-      std::vector<std::string> sources;
-      if (request_.base) sources.push_back(request_.base->folder());
-      for (const auto& e : request_.bank->experts()) sources.push_back(e.folder());
-      for (const auto& folder : sources) {
-        const fs::path p = fs::path(folder) / file;
-        std::error_code ec;
-        if (fs::exists(p, ec)) {
-          copy(p.string(), path_in(stage, v, file));
-          break;
-        }
-      }
-    }
+  // The frozen files an output carries (the experts' shared normalization, else the base's);
+  // they travel with an adapter too, so the runtime loads the normalization it was trained with.
+  void copy_frozen_files(StagedDirectory& stage, const Variant& v) {
+    for (const auto& f : frozen_files_) copy(f.path, path_in(stage, v, f.file));
   }
 
   Json prove_interface(const Variant& v) {
@@ -471,18 +453,21 @@ class Compilation {
             problems.push_back("frozen tensor " + d.name + " differs from the base");
         }
       }
-      for (const auto& d : frozen_file_digests(profile, request_.base->folder())) {
-        files.push_back(d.to_json());
-        const fs::path staged = v.folder / d.name;
-        std::error_code ec;
-        if (!fs::exists(staged, ec) || sha256_file(staged.string()) != d.sha256)
-          problems.push_back("frozen file " + d.name + " differs from the base");
-      }
     } else {
       // Adapter merged without a base: the proof is that no LoRA touches a frozen tensor.
       for (const auto& m : request_.bank->modules())
         if (profile.is_frozen_tensor(m.base_tensor)) problems.push_back("LoRA on frozen tensor " + m.base_tensor);
-      for (const auto& d : frozen_file_digests(profile, v.folder.string())) files.push_back(d.to_json());
+    }
+    if (request_.interface_checks_disabled)  // the checks did not refuse them, so the manifest says it
+      for (const auto& a : compare_frozen_files(profile, request_.bank->expert_pointers()))
+        if (!a.shared()) problems.push_back("the experts do not share one " + a.file);
+    for (const auto& f : frozen_files_) {
+      const std::string expected = sha256_file(f.path);
+      const fs::path staged = v.folder / f.file;
+      std::error_code ec;
+      if (!fs::exists(staged, ec) || sha256_file(staged.string()) != expected)
+        problems.push_back("frozen file " + f.file + " differs from the " + (f.source == FrozenFileSource::kExperts ? "experts'" : "base's"));
+      files.push_back({{"name", f.file}, {"sha256", expected}, {"source", frozen_file_source_name(f.source)}});
     }
     if (!problems.empty() && !request_.interface_checks_disabled)
       throw_error(ErrorCategory::kInterface, options_.out_dir, "output would change the frozen action interface: " + problems.front());
@@ -500,9 +485,9 @@ class Compilation {
   // Reads only the inputs (never digests_ or the pool, which the writer uses meanwhile).
   HashedInputs hash_inputs() const {
     HashedInputs out;
-    auto hash_folder = [&out](const std::string& folder) {
+    auto hash_listed = [&out](const std::string& folder, const std::vector<std::string>& relative) {
       Json list = Json::array();
-      for (const auto& rel : files_below(folder)) {
+      for (const auto& rel : relative) {
         const fs::path path = fs::path(folder) / rel;
         const std::string digest = sha256_file(path.string());
         list.push_back({{"path", rel}, {"bytes", fs::file_size(path)}, {"sha256", digest}});
@@ -510,9 +495,18 @@ class Compilation {
       }
       return list;
     };
-    if (request_.base) out.manifest["base"] = {{"files", hash_folder(request_.base->folder())}};
+    // The whole base is copied, so all of it is an input; of an expert (often a trainer's run
+    // folder, with checkpoints and logs beside the adapter) only the files pwmerge reads.
+    if (request_.base) out.manifest["base"] = {{"files", hash_listed(request_.base->folder(), regular_files_below(request_.base->folder()))}};
     Json experts = Json::array();
-    for (const auto& e : request_.bank->experts()) experts.push_back({{"name", e.name()}, {"files", hash_folder(e.folder())}});
+    for (const auto& e : request_.bank->experts()) {
+      std::vector<std::string> read = {std::string(kAdapterConfigName), std::string(kAdapterWeightsName)};
+      std::error_code ec;
+      for (const auto& file : request_.profile.frozen_files)
+        if (fs::exists(fs::path(e.folder()) / file, ec)) read.push_back(file);
+      std::sort(read.begin(), read.end());
+      experts.push_back({{"name", e.name()}, {"files", hash_listed(e.folder(), read)}});
+    }
     out.manifest["experts"] = experts;
     return out;
   }
@@ -521,7 +515,7 @@ class Compilation {
     VariantReport out;
     out.lambda = v.lambda;
     out.out_dir = v.relative;
-    std::vector<std::string> outputs = files_below(v.folder.string());
+    std::vector<std::string> outputs = regular_files_below(v.folder.string());
     outputs.erase(std::remove(outputs.begin(), outputs.end(), std::string(kManifestName)), outputs.end());
     const Json output_files = hash_files(pool_, v.folder.string(), outputs, digests_, &out.files);
     Json modules = Json::array();
@@ -556,6 +550,7 @@ class Compilation {
   std::size_t window_ = 1;
   std::size_t done_modules_ = 0;
   std::optional<std::vector<FrozenDigest>> base_frozen_digests_;
+  std::vector<FrozenFileChoice> frozen_files_;
   std::unordered_map<std::string, std::string> digests_;  // absolute path -> sha256
   std::vector<std::pair<std::string, std::string>> copies_;  // (source, destination) copied verbatim
   CompileReport report_;

@@ -6,6 +6,7 @@
 #include <pwmerge/formats/sha256.h>
 #include <pwmerge/formats/limits.h>
 
+#include <algorithm>
 #include <filesystem>
 
 namespace pwmerge {
@@ -82,20 +83,57 @@ InterfaceProfile resolve_profile(const std::string& spec, const std::string* bas
   if (spec == "gr00t-n1.5") return builtin_gr00t_n15_profile();
   if (spec == "auto") {
     std::error_code ec;
-    bool gr00t = false;
-    if (base_folder) {
-      gr00t = fs::exists(fs::path(*base_folder) / kGr00tMetadataPath, ec);
-    } else {
-      for (const auto* e : experts)
-        gr00t = gr00t || fs::exists(fs::path(e->folder()) / kGr00tMetadataPath, ec);
-    }
+    bool gr00t = base_folder && fs::exists(fs::path(*base_folder) / kGr00tMetadataPath, ec);
+    for (const auto* e : experts) gr00t = gr00t || fs::exists(fs::path(e->folder()) / kGr00tMetadataPath, ec);
     return gr00t ? builtin_gr00t_n15_profile() : InterfaceProfile{};
   }
   return parse_profile(read_json_file(spec), spec);
 }
 
-void check_experts(const InterfaceProfile& profile, const std::string* base_folder, const Checkpoint* base,
-                   const std::vector<const PeftAdapter*>& experts) {
+namespace {
+
+// Where two copies of a frozen file differ ("" when they are the same by value). JSON files
+// are compared as values, so a re-indented or re-ordered copy of the same statistics passes.
+std::string file_difference(const std::string& file, const fs::path& a, const fs::path& b) {
+  const std::string bytes_a = read_small_file(a.string(), limits::kMaxJsonFileBytes);
+  const std::string bytes_b = read_small_file(b.string(), limits::kMaxJsonFileBytes);
+  if (bytes_a == bytes_b) return "";
+  if (fs::path(file).extension() != ".json") return "(bytes)";
+  const Json ja = parse_json_strict(bytes_a, a.string()), jb = parse_json_strict(bytes_b, b.string());
+  if (file == kGr00tMetadataPath) {
+    parse_gr00t_metadata(ja, a.string());
+    parse_gr00t_metadata(jb, b.string());
+  }
+  return first_metadata_difference(ja, jb);
+}
+
+}  // namespace
+
+std::vector<FrozenFileAgreement> compare_frozen_files(const InterfaceProfile& profile, const std::vector<const PeftAdapter*>& experts) {
+  std::vector<FrozenFileAgreement> out;
+  for (const auto& file : profile.frozen_files) {
+    FrozenFileAgreement agreement;
+    agreement.file = file;
+    std::error_code ec;
+    for (std::size_t i = 0; i < experts.size(); ++i) {
+      if (fs::exists(fs::path(experts[i]->folder()) / file, ec)) agreement.carriers.push_back(i);
+      else if (!agreement.missing) agreement.missing = i;
+    }
+    if (agreement.carriers.empty()) agreement.missing.reset();  // nobody carries it: the base's applies
+    for (std::size_t k = 1; k < agreement.carriers.size() && !agreement.differing; ++k) {
+      const std::size_t first = agreement.carriers.front(), other = agreement.carriers[k];
+      const std::string where = file_difference(file, fs::path(experts[first]->folder()) / file, fs::path(experts[other]->folder()) / file);
+      if (!where.empty()) {
+        agreement.differing = other;
+        agreement.difference = where;
+      }
+    }
+    out.push_back(std::move(agreement));
+  }
+  return out;
+}
+
+void check_experts(const InterfaceProfile& profile, const Checkpoint* base, const std::vector<const PeftAdapter*>& experts) {
   if (profile.empty()) return;
   for (const auto* e : experts) {
     for (const auto& m : e->modules()) {
@@ -114,33 +152,40 @@ void check_experts(const InterfaceProfile& profile, const std::string* base_fold
           if (profile.is_frozen_tensor(t.name) && e->config().saves_module_of(t.name))
             throw Error(ErrorCategory::kInterface, e->folder(), t.name, Error::kNoOffset,
                         "expert '" + e->name() + "' lists modules_to_save covering a frozen action-interface tensor (" + profile.name + ")");
-    for (const auto& file : profile.frozen_files) {
-      const fs::path expert_file = fs::path(e->folder()) / file;
-      std::error_code ec;
-      if (!fs::exists(expert_file, ec))
-        throw_error(ErrorCategory::kInterface, e->folder(),
-                    "expert '" + e->name() + "' has no " + file + "; the frozen action interface (" + profile.name +
-                        ") requires it to equal the base's");
-      // Without a base, every expert must carry the first expert's file.
-      const fs::path base_file = base_folder ? fs::path(*base_folder) / file : fs::path(experts.front()->folder()) / file;
-      if (!fs::exists(base_file, ec))
-        throw_error(ErrorCategory::kInterface, base_file.parent_path().string(),
-                    "has no " + file + ", which the interface profile " + profile.name + " freezes");
-      const std::string a = read_small_file(base_file.string(), limits::kMaxJsonFileBytes);
-      const std::string b = read_small_file(expert_file.string(), limits::kMaxJsonFileBytes);
-      if (a == b) continue;
-      std::string where;
-      if (file == kGr00tMetadataPath) {
-        const auto ma = parse_gr00t_metadata(parse_json_strict(a, base_file.string()), base_file.string());
-        const auto mb = parse_gr00t_metadata(parse_json_strict(b, expert_file.string()), expert_file.string());
-        where = first_metadata_difference(ma.document, mb.document);
-        where = where.empty() ? " (same values, different bytes)" : " at statistic " + where;
-      }
-      throw_error(ErrorCategory::kInterface, expert_file.string(),
-                  "expert '" + e->name() + "' differs from " + (base_folder ? "the base's " : "the first expert's ") + file + where +
-                      "; merged experts must share the base's normalization");
+  }
+  for (const auto& agreement : compare_frozen_files(profile, experts)) {
+    if (agreement.missing) {
+      const PeftAdapter& lacking = *experts[*agreement.missing];
+      throw_error(ErrorCategory::kInterface, lacking.folder(),
+                  "expert '" + lacking.name() + "' has no " + agreement.file + " but expert '" + experts[agreement.carriers.front()]->name() +
+                      "' does; the frozen action interface (" + profile.name + ") needs one shared file for every expert");
+    }
+    if (agreement.differing) {
+      const PeftAdapter& first = *experts[agreement.carriers.front()];
+      const PeftAdapter& other = *experts[*agreement.differing];
+      const std::string where = agreement.difference.front() == '(' ? " " + agreement.difference : " at " + agreement.difference;
+      throw_error(ErrorCategory::kInterface, (fs::path(other.folder()) / agreement.file).string(),
+                  "expert '" + other.name() + "' differs from expert '" + first.name() + "' in " + agreement.file + where +
+                      "; merged experts must share one normalization (the frozen action interface, " + profile.name + ")");
     }
   }
+}
+
+const char* frozen_file_source_name(FrozenFileSource source) { return source == FrozenFileSource::kExperts ? "experts" : "base"; }
+
+std::vector<FrozenFileChoice> choose_frozen_files(const InterfaceProfile& profile, const std::string* base_folder,
+                                                  const std::vector<const PeftAdapter*>& experts) {
+  std::vector<FrozenFileChoice> out;
+  for (const auto& file : profile.frozen_files) {
+    std::error_code ec;
+    const auto carrier = std::find_if(experts.begin(), experts.end(),
+                                      [&](const PeftAdapter* e) { return fs::exists(fs::path(e->folder()) / file, ec); });
+    if (carrier != experts.end())
+      out.push_back({file, FrozenFileSource::kExperts, (fs::path((*carrier)->folder()) / file).string()});
+    else if (base_folder && fs::exists(fs::path(*base_folder) / file, ec))
+      out.push_back({file, FrozenFileSource::kBase, (fs::path(*base_folder) / file).string()});
+  }
+  return out;
 }
 
 Json FrozenDigest::to_json() const { return Json{{"name", name}, {"sha256", sha256}}; }

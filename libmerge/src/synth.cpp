@@ -14,6 +14,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <set>
 
 namespace pwmerge {
 namespace fs = std::filesystem;
@@ -29,6 +30,8 @@ constexpr std::size_t kGroupSize = 3;
 constexpr std::size_t kDitBlocks = 16;
 constexpr std::size_t kVlBlocks = 4;
 constexpr std::size_t kCategories = 32;
+constexpr std::uint64_t kFinalStep = 2000;  // one saved checkpoint, at the last step
+constexpr std::uint64_t kLogSteps = 500;
 
 struct Widths {
   std::uint64_t hidden, context, ff, vl_ff, out, timestep, positions;
@@ -44,6 +47,16 @@ double base_scale(const SynthTensor& t) {
   if (t.name.find("future_tokens") != std::string::npos || t.name.find("position_embedding") != std::string::npos) return 0.02;
   const std::uint64_t fan_in = t.shape.size() == 3 ? t.shape[1] : t.shape.back();
   return std::sqrt(3.0 / static_cast<double>(fan_in));
+}
+
+// The values of a base tensor, before rounding to the base dtype.
+std::vector<float> base_values(const SynthTensor& t, std::uint64_t seed) {
+  const double scale = base_scale(t);
+  const bool layer_norm_weight = t.name.find("norm") != std::string::npos && ends_with(t.name, ".weight") && t.shape.size() == 1;
+  Rng rng = rng_for(seed, t.name, 0);
+  std::vector<float> out(static_cast<std::size_t>(checked_numel(t.shape, t.name)));
+  for (auto& v : out) v = static_cast<float>((layer_norm_weight ? 1.0 : 0.0) + scale * rng.uniform());
+  return out;
 }
 
 void write_base_shards(const std::string& base_dir, std::uint64_t divisor, const SynthOptions& options, SynthReport& report) {
@@ -63,13 +76,11 @@ void write_base_shards(const std::string& base_dir, std::uint64_t divisor, const
     SafetensorsWriter writer((fs::path(base_dir) / shard_name).string(), plans);
     for (const auto& plan : writer.tensors()) {
       const SynthTensor& t = *std::find_if(tensors.begin(), tensors.end(), [&](const SynthTensor& x) { return x.name == plan.name; });
-      const double scale = base_scale(t);
-      const bool layer_norm_weight = t.name.find("norm") != std::string::npos && ends_with(t.name, ".weight") && t.shape.size() == 1;
-      Rng rng = rng_for(options.seed, t.name, 0);
-      const std::uint64_t n = checked_numel(t.shape, t.name);
-      std::vector<std::byte> bytes(static_cast<std::size_t>(n) * bytes_per);
-      for (std::uint64_t i = 0; i < n; ++i) {
-        const float v = static_cast<float>((layer_norm_weight ? 1.0 : 0.0) + scale * rng.uniform());
+      const std::vector<float> values = base_values(t, options.seed);
+      const std::size_t n = values.size();
+      std::vector<std::byte> bytes(n * bytes_per);
+      for (std::size_t i = 0; i < n; ++i) {
+        const float v = values[i];
         if (options.base_dtype == Dtype::kBF16) {
           const std::uint16_t h = float_to_bf16(v);
           std::memcpy(bytes.data() + 2 * i, &h, 2);
@@ -105,37 +116,6 @@ std::string config_json(std::uint64_t divisor, Dtype dtype) {
   return config.dump(2) + "\n";
 }
 
-std::string metadata_json(std::uint64_t seed) {
-  Rng rng = rng_for(seed, "experiment_cfg/metadata.json", 0);
-  auto stats = [&](std::size_t dims) {
-    Json s = Json::object();
-    std::vector<double> mx, mn, mean, sd, q01, q99;
-    for (std::size_t i = 0; i < dims; ++i) {
-      const double centre = 0.5 * rng.uniform(), spread = 0.5 + 0.25 * (rng.uniform() + 1.0);
-      // Rounded to 1e-6 so the numbers print the same everywhere.
-      auto r6 = [](double v) { return std::round(v * 1e6) / 1e6; };
-      mx.push_back(r6(centre + spread));
-      mn.push_back(r6(centre - spread));
-      mean.push_back(r6(centre));
-      sd.push_back(r6(spread / 2));
-      q01.push_back(r6(centre - 0.95 * spread));
-      q99.push_back(r6(centre + 0.95 * spread));
-    }
-    return Json{{"max", mx}, {"min", mn}, {"mean", mean}, {"std", sd}, {"q01", q01}, {"q99", q99}};
-  };
-  Json modality = {{"absolute", true}, {"rotation_type", nullptr}, {"continuous", true}};
-  Json arm = modality, gripper = modality;
-  arm["shape"] = {7};
-  gripper["shape"] = {1};
-  Json entry = {
-      {"statistics", {{"state", {{"single_arm", stats(7)}, {"gripper", stats(1)}}}, {"action", {{"single_arm", stats(7)}, {"gripper", stats(1)}}}}},
-      {"modalities", {{"video", {{"ego_view", {{"resolution", {256, 256}}, {"channels", 3}, {"fps", 20.0}}}}},
-                      {"state", {{"single_arm", arm}, {"gripper", gripper}}},
-                      {"action", {{"single_arm", arm}, {"gripper", gripper}}}}},
-      {"embodiment_tag", "new_embodiment"}};
-  return Json{{"new_embodiment", entry}}.dump(4);
-}
-
 using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 std::vector<std::byte> f32_bytes(const RowMajor& m) {
@@ -148,8 +128,112 @@ std::vector<std::byte> f32_bytes(const RowMajor& m) {
 }
 
 
-void write_expert(const std::string& dir, std::size_t expert, std::uint64_t divisor, const SynthOptions& options,
-                  const std::string& metadata) {
+// Every module name of the synthetic policy (parents included, "" for the root), as PyTorch's
+// named_modules() lists them: the parents of every tensor, plus the parameter-free modules
+// diffusers puts beside the linear layers (attn1.to_out.1 and ff.net.1 / ff.net.3, dropouts).
+std::vector<std::string> synth_module_names(const std::vector<SynthTensor>& tensors) {
+  std::set<std::string> names = {""};
+  auto add_with_parents = [&](std::string module) {
+    for (;;) {
+      names.insert(module);
+      const auto dot = module.rfind('.');
+      if (dot == std::string::npos) break;
+      module.resize(dot);
+    }
+  };
+  for (const auto& t : tensors) {
+    add_with_parents(t.name.substr(0, t.name.rfind('.')));
+    if (ends_with(t.name, "attn1.to_out.0.weight")) add_with_parents(t.name.substr(0, t.name.size() - 8) + "1");
+    if (ends_with(t.name, "ff.net.2.weight")) {
+      const std::string net = t.name.substr(0, t.name.size() - 9);
+      add_with_parents(net + ".1");
+      add_with_parents(net + ".3");
+    }
+  }
+  return {names.begin(), names.end()};
+}
+
+// PEFT (0.14 and later) stores a target list of 20 or more names shortened to the fewest
+// dotted suffixes that select every target and nothing else (tuners_utils.py,
+// _find_minimal_target_modules): targets in sorted order, each taking its shortest suffix
+// that no other module ends with, unless a suffix already taken covers it. PEFT saves the
+// resulting set in hash order; the synthetic bank writes it sorted.
+std::vector<std::string> peft_minimal_targets(const std::vector<std::string>& targets, const std::vector<std::string>& all_modules) {
+  const std::set<std::string> target_set(targets.begin(), targets.end());
+  auto suffixes = [](const std::string& name) {  // shortest first
+    std::vector<std::string> out;
+    for (std::size_t end = name.size();;) {
+      const auto dot = name.rfind('.', end == 0 ? 0 : end - 1);
+      out.push_back(dot == std::string::npos ? name : name.substr(dot + 1));
+      if (dot == std::string::npos) break;
+      end = dot;
+    }
+    return out;
+  };
+  std::set<std::string> other_suffixes;
+  for (const auto& m : all_modules)
+    if (!target_set.count(m))
+      for (const auto& s : suffixes(m)) other_suffixes.insert(s);
+  std::set<std::string> chosen;
+  for (const auto& target : target_set) {
+    const bool covered = std::any_of(chosen.begin(), chosen.end(), [&](const std::string& c) { return ends_with(target, "." + c) || target == c; });
+    if (covered) continue;
+    for (const auto& s : suffixes(target))
+      if (!other_suffixes.count(s)) {
+        chosen.insert(s);
+        break;
+      }
+  }
+  return {chosen.begin(), chosen.end()};
+}
+
+// adapter_config.json as PEFT 0.17 writes it: every LoraConfig field, keys sorted, indent 2,
+// no trailing newline (config.py, PeftConfigMixin.save_pretrained).
+std::string peft_adapter_config(const SynthOptions& options, const std::vector<std::string>& targets, const Json& modules_to_save) {
+  const bool integral_alpha = options.alpha == std::floor(options.alpha) && options.alpha < 1e9;
+  nlohmann::json c = {
+      {"alpha_pattern", nlohmann::json::object()}, {"auto_mapping", nullptr}, {"base_model_name_or_path", "nvidia/GR00T-N1.5-3B"},
+      {"bias", "none"}, {"corda_config", nullptr}, {"eva_config", nullptr}, {"exclude_modules", nullptr},
+      {"fan_in_fan_out", false}, {"inference_mode", true}, {"init_lora_weights", true}, {"layer_replication", nullptr},
+      {"layers_pattern", nullptr}, {"layers_to_transform", nullptr}, {"loftq_config", nlohmann::json::object()},
+      {"lora_bias", false}, {"lora_dropout", 0.1}, {"megatron_config", nullptr}, {"megatron_core", "megatron.core"},
+      {"peft_type", "LORA"}, {"qalora_group_size", 16}, {"r", options.rank}, {"rank_pattern", nlohmann::json::object()},
+      {"revision", nullptr}, {"target_modules", targets}, {"target_parameters", nullptr}, {"task_type", "CAUSAL_LM"},
+      {"trainable_token_indices", nullptr}, {"use_dora", false}, {"use_qalora", false}, {"use_rslora", false}};
+  c["lora_alpha"] = integral_alpha ? nlohmann::json(static_cast<std::int64_t>(options.alpha)) : nlohmann::json(options.alpha);
+  c["modules_to_save"] = modules_to_save.is_null() ? nlohmann::json(nullptr) : nlohmann::json::parse(modules_to_save.dump());
+  return c.dump(2);
+}
+
+// The model card PeftModel.save_pretrained writes beside the adapter (huggingface_hub's
+// template; its long body of empty sections is left out).
+std::string peft_model_card() {
+  return "---\nbase_model: nvidia/GR00T-N1.5-3B\nlibrary_name: peft\npipeline_tag: text-generation\ntags:\n"
+         "- base_model:adapter:nvidia/GR00T-N1.5-3B\n- lora\n- transformers\n---\n\n# Model Card for Model ID\n\n"
+         "### Framework versions\n\n- PEFT 0.17.1\n";
+}
+
+// trainer_state.json as transformers' Trainer writes it (json.dumps(indent=2, sort_keys=True) + "\n").
+std::string trainer_state(std::size_t expert, std::uint64_t seed) {
+  nlohmann::json log = nlohmann::json::array();
+  Rng rng = rng_for(seed, "trainer_state", expert);
+  for (std::uint64_t step = kLogSteps; step <= kFinalStep; step += kLogSteps) {
+    const double progress = static_cast<double>(step) / static_cast<double>(kFinalStep);
+    const double loss = std::round((0.08 + 0.9 * (1.0 - progress) * (1.0 - progress) + 0.01 * rng.uniform()) * 1e4) / 1e4;
+    log.push_back({{"epoch", std::round(progress * 1e4) / 1e4}, {"grad_norm", std::round((0.5 + 0.2 * rng.uniform()) * 1e4) / 1e4},
+                   {"learning_rate", 1e-4 * (1.0 - progress)}, {"loss", loss}, {"step", step}});
+  }
+  nlohmann::json state = {
+      {"best_global_step", nullptr}, {"best_metric", nullptr}, {"best_model_checkpoint", nullptr}, {"epoch", 1.0},
+      {"eval_steps", 500}, {"global_step", kFinalStep}, {"is_hyper_param_search", false}, {"is_local_process_zero", true},
+      {"is_world_process_zero", true}, {"log_history", log}, {"logging_steps", kLogSteps}, {"max_steps", kFinalStep},
+      {"num_input_tokens_seen", 0}, {"num_train_epochs", 1}, {"save_steps", kFinalStep}, {"stateful_callbacks", nlohmann::json::object()},
+      {"total_flos", 0.0}, {"train_batch_size", 32}, {"trial_name", nullptr}, {"trial_params", nullptr}};
+  return state.dump(2) + "\n";
+}
+
+// One expert's adapter files (adapter_config.json, adapter_model.safetensors, README.md).
+void write_adapter_files(const std::string& dir, std::size_t expert, std::uint64_t divisor, const SynthOptions& options) {
   const auto tensors = gr00t_action_head_tensors(divisor);
   const auto modules = gr00t_adapted_modules(options.layout);
   const Eigen::MatrixXd basis = synth_task_basis(divisor, expert, options.seed);
@@ -176,6 +260,22 @@ void write_expert(const std::string& dir, std::size_t expert, std::uint64_t divi
     plans.push_back({prefix + ".lora_B.weight", Dtype::kF32, {static_cast<std::uint64_t>(out), options.rank}});
     data.push_back(f32_bytes(b));
   }
+  Json modules_to_save = nullptr;
+  if (options.interface == SynthInterface::kTaskSpecific) {
+    // The paper's task-specific action-interface baseline: the action encoder and decoder are
+    // trained with the task, so PEFT saves them whole (modules_to_save; its save drops the
+    // "modules_to_save.<adapter>" part of the key, leaving the base tensor's own name).
+    modules_to_save = Json::array({"action_encoder", "action_decoder"});
+    for (const auto& t : tensors) {
+      if (t.name.rfind("action_head.action_encoder.", 0) != 0 && t.name.rfind("action_head.action_decoder.", 0) != 0) continue;
+      std::vector<float> values = base_values(t, options.seed);
+      Rng rng = rng_for(options.seed, t.name, 2000 + expert);
+      for (auto& v : values) v += static_cast<float>(0.01 * rng.uniform());
+      plans.push_back({std::string(kPeftKeyPrefix) + t.name, Dtype::kF32, t.shape});
+      data.push_back(std::vector<std::byte>(values.size() * 4));
+      std::memcpy(data.back().data(), values.data(), data.back().size());
+    }
+  }
   const auto ordered = reference_order(plans);
   SafetensorsWriter writer((fs::path(dir) / kAdapterWeightsName).string(), ordered);
   for (const auto& p : ordered) {
@@ -183,16 +283,27 @@ void write_expert(const std::string& dir, std::size_t expert, std::uint64_t divi
     writer.write_tensor(p.name, data[static_cast<std::size_t>(it - plans.begin())]);
   }
   writer.finish();
+  const auto targets = peft_minimal_targets(modules, synth_module_names(tensors));
+  write_text_file((fs::path(dir) / kAdapterConfigName).string(), peft_adapter_config(options, targets, modules_to_save));
+  write_text_file((fs::path(dir) / "README.md").string(), peft_model_card());
+}
 
-  Json config = {{"alpha_pattern", Json::object()}, {"auto_mapping", nullptr}, {"base_model_name_or_path", "nvidia/GR00T-N1.5-3B"},
-                 {"bias", "none"}, {"fan_in_fan_out", false}, {"inference_mode", true}, {"init_lora_weights", true},
-                 {"layers_pattern", nullptr}, {"layers_to_transform", nullptr}, {"lora_alpha", options.alpha},
-                 {"lora_dropout", 0.1}, {"modules_to_save", nullptr}, {"peft_type", "LORA"}, {"r", options.rank},
-                 {"rank_pattern", Json::object()}, {"revision", nullptr}, {"target_modules", modules},
-                 {"task_type", "CAUSAL_LM"}, {"use_dora", false}, {"use_rslora", false}};
-  write_text_file((fs::path(dir) / kAdapterConfigName).string(), config.dump(2) + "\n");
+// One expert as Isaac-GR00T's fine-tuning leaves its output folder (gr00t/experiment/runner.py):
+// experiment_cfg/metadata.json written when the run starts, copied into every checkpoint-<step>/
+// by CheckpointFormatCallback; the adapter saved in each checkpoint and, at the end, at the root
+// beside trainer_state.json. The trainer's pickles (optimizer.pt, scheduler.pt, rng_state.pth,
+// training_args.bin) are not written: pwmerge never reads them.
+void write_expert(const std::string& dir, std::size_t expert, std::uint64_t divisor, const SynthOptions& options,
+                  const std::string& metadata) {
+  const fs::path checkpoint = fs::path(dir) / ("checkpoint-" + std::to_string(kFinalStep));
+  fs::create_directories(checkpoint / "experiment_cfg");
   fs::create_directories(fs::path(dir) / "experiment_cfg");
-  write_text_file((fs::path(dir) / kGr00tMetadataPath).string(), metadata);
+  const std::string state = trainer_state(expert, options.seed);
+  for (const fs::path& folder : {checkpoint, fs::path(dir)}) {
+    write_adapter_files(folder.string(), expert, divisor, options);
+    write_text_file((folder / kGr00tMetadataPath).string(), metadata);
+    write_text_file((folder / "trainer_state.json").string(), state);
+  }
 }
 
 // Routing episodes drawn from the task structure (synth.h says what each token is).
@@ -374,12 +485,17 @@ SynthReport synthesize(const SynthOptions& options) {
   fs::path base = fs::path(base_dir).parent_path();
   write_text_file(base_dir, config_json(divisor, options.base_dtype));
   write_base_shards(base.string(), divisor, options, report);
-  const std::string metadata = metadata_json(options.seed);
-  write_text_file(stage.path_for(std::string("base/") + std::string(kGr00tMetadataPath)), metadata);
+  write_text_file(stage.path_for(std::string("base/") + std::string(kGr00tMetadataPath)), detail::synth_base_metadata(options.seed));
+  // A shared interface: every expert post-trained under one normalization, computed from the
+  // union of all tasks' data. Task-specific: each expert's own task only.
+  std::vector<std::size_t> all_tasks(options.experts);
+  for (std::size_t t = 0; t < options.experts; ++t) all_tasks[t] = t;
+  const std::string shared_metadata = detail::synth_expert_metadata(options.seed, all_tasks);
   for (std::size_t e = 0; e < options.experts; ++e) {
     const std::string name = detail::synth_expert_name(e);
     const std::string dir = fs::path(stage.path_for(std::string("experts/") + name + "/x")).parent_path().string();
-    write_expert(dir, e, divisor, options, metadata);
+    write_expert(dir, e, divisor, options,
+                 options.interface == SynthInterface::kShared ? shared_metadata : detail::synth_expert_metadata(options.seed, {e}));
     report.expert_dirs.push_back((fs::path(options.out_dir) / "experts" / name).string());
   }
   report.base_dir = (fs::path(options.out_dir) / "base").string();

@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <string>
 #include <string_view>
+#include <vector>
 
 namespace pwmerge::detail {
 
@@ -72,5 +73,11 @@ inline std::string synth_expert_name(std::size_t index) {
 
 // Writes the calibration inputs of options.calib_tokens per expert and module (synth.h).
 void write_synth_calibration(const std::string& path, std::uint64_t divisor, const SynthOptions& options);
+
+// experiment_cfg/metadata.json of the base (the pre-training embodiments gr1, oxe_droid,
+// agibot_genie1) and of a fine-tune on the union of `tasks` (new_embodiment only), as
+// Isaac-GR00T writes them (json.dump indent 4).
+std::string synth_base_metadata(std::uint64_t seed);
+std::string synth_expert_metadata(std::uint64_t seed, const std::vector<std::size_t>& tasks);
 
 }  // namespace pwmerge::detail

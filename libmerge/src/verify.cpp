@@ -3,6 +3,7 @@
 #include <pwmerge/compiler.h>
 #include <pwmerge/error.h>
 #include <pwmerge/formats/checkpoint.h>
+#include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/mapped_file.h>
 #include <pwmerge/formats/peft.h>
 #include <pwmerge/formats/sha256.h>
@@ -15,13 +16,6 @@ namespace pwmerge {
 namespace fs = std::filesystem;
 namespace {
 
-std::set<std::string> files_below(const std::string& folder) {
-  std::set<std::string> out;
-  for (const auto& entry : fs::recursive_directory_iterator(folder, fs::directory_options::follow_directory_symlink))
-    if (entry.is_regular_file()) out.insert(fs::relative(entry.path(), folder).generic_string());
-  return out;
-}
-
 bool same_file_bytes(const fs::path& a, const fs::path& b) {
   std::error_code ec;
   if (!fs::exists(a, ec) || !fs::exists(b, ec)) return false;
@@ -32,7 +26,8 @@ bool same_file_bytes(const fs::path& a, const fs::path& b) {
 
 void check_listed_files(const Json& listed, const std::string& folder, const std::set<std::string>& skip,
                         const std::string& what, VerifyReport& report) {
-  std::set<std::string> present = files_below(folder);
+  const auto listed_files = regular_files_below(folder);
+  std::set<std::string> present(listed_files.begin(), listed_files.end());
   for (const auto& s : skip) present.erase(s);
   for (const auto& entry : listed) {
     const std::string path = entry.at("path").get<std::string>();
@@ -99,12 +94,33 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
             report.problems.push_back("the adapter puts a LoRA on frozen tensor " + m.module + ".weight");
         }
       }
-      for (const auto& file : profile.frozen_files) {
-        const fs::path b = fs::path(base_folder) / file, o = fs::path(merged_folder) / file;
-        if (!fs::exists(b, ec)) continue;
+      // Frozen files as the manifest records them: the experts' shared file, or the base's.
+      std::set<std::string> recorded;
+      for (const auto& f : interface.at("frozen_files")) {
+        const std::string file = f.at("name").get<std::string>();
+        const std::string source = f.value("source", std::string("base"));
+        const fs::path o = fs::path(merged_folder) / file;
+        recorded.insert(file);
         report.frozen_files_checked += 1;
-        if (!same_file_bytes(b, o)) report.problems.push_back("frozen file " + file + " differs from the base's or is missing");
+        if (source == "base") {
+          if (!same_file_bytes(fs::path(base_folder) / file, o)) report.problems.push_back("frozen file " + file + " differs from the base's or is missing");
+        } else if (source == "experts") {
+          const std::string digest = f.at("sha256").get<std::string>();
+          if (!fs::exists(o, ec) || sha256_file(o.string()) != digest)
+            report.problems.push_back("frozen file " + file + " differs from the experts' shared file recorded in the manifest or is missing");
+          const Json& experts = manifest.at("inputs").at("experts");
+          bool from_first_expert = false;
+          if (!experts.empty())
+            for (const auto& input : experts.at(0).at("files"))
+              from_first_expert = from_first_expert || (input.at("path") == file && input.at("sha256") == digest);
+          if (!from_first_expert) report.problems.push_back("frozen file " + file + " is not the first expert's file recorded among the inputs");
+        } else {
+          report.problems.push_back("frozen file " + file + " has an unknown source '" + source + "' in the manifest");
+        }
       }
+      for (const auto& file : profile.frozen_files)
+        if (fs::exists(fs::path(base_folder) / file, ec) && !recorded.count(file))
+          report.problems.push_back("frozen file " + file + " of the base is not accounted for in the manifest");
     }
   } catch (const nlohmann::json::exception& e) {
     report.problems.push_back(manifest_path.string() + " is malformed: " + e.what());

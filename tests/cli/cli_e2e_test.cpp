@@ -5,6 +5,7 @@
 #include "merge/bank_fixture.h"
 #include "util/test_util.h"
 
+#include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/checkpoint.h>
 #include <pwmerge/formats/json.h>
 #include <pwmerge/formats/peft.h>
@@ -367,9 +368,15 @@ TEST_F(CliE2E, WaCheckpointCopiesEverythingElseByteForByte) {
   // Shard 3 holds no adapted tensor: copied whole.
   const std::string shard3 = shard_file_name(3, 3);
   EXPECT_EQ(read_file(wa_output() + "/" + shard3), read_file(base() + "/" + shard3));
-  // Every non-tensor file of the base, byte for byte.
-  for (const std::string f : {"config.json", "experiment_cfg/metadata.json", "model.safetensors.index.json"})
+  // Every non-tensor file of the base, byte for byte, but the normalization: the experts'
+  // shared file (new_embodiment), not the base's pre-training embodiments.
+  for (const std::string f : {"config.json", "model.safetensors.index.json"})
     EXPECT_EQ(read_file(wa_output() + "/" + f), read_file(base() + "/" + f)) << f;
+  const std::string meta = "/experiment_cfg/metadata.json";
+  EXPECT_EQ(read_file(wa_output() + meta), read_file(expert(0) + meta));
+  EXPECT_NE(read_file(wa_output() + meta), read_file(base() + meta));
+  EXPECT_EQ(read_gr00t_metadata(wa_output() + meta).embodiment_tags, (std::vector<std::string>{"new_embodiment"}));
+  EXPECT_EQ(read_gr00t_metadata(base() + meta).embodiment_tags, (std::vector<std::string>{"gr1", "oxe_droid", "agibot_genie1"}));
   std::vector<std::string> expected_files = files_below(base());
   expected_files.push_back("pwmerge.json");
   std::sort(expected_files.begin(), expected_files.end());
@@ -395,7 +402,12 @@ TEST_F(CliE2E, WaCheckpointManifestAndVerify) {
   EXPECT_EQ(frozen_recorded, frozen_in_base);
   EXPECT_TRUE(m["interface"]["verified"].get<bool>());
   ASSERT_EQ(m["interface"]["frozen_files"].size(), 1u);
-  EXPECT_EQ(m["interface"]["frozen_files"][0]["sha256"], sha256_file(base() + "/experiment_cfg/metadata.json"));
+  EXPECT_EQ(m["interface"]["frozen_files"][0]["sha256"], sha256_file(expert(0) + "/experiment_cfg/metadata.json"));
+  EXPECT_EQ(m["interface"]["frozen_files"][0]["source"], "experts");
+  // Of a run folder only the files pwmerge reads are inputs (not checkpoint-2000/, trainer_state.json).
+  std::vector<std::string> read;
+  for (const auto& f : m["inputs"]["experts"][0]["files"]) read.push_back(f["path"].get<std::string>());
+  EXPECT_EQ(read, (std::vector<std::string>{"adapter_config.json", "adapter_model.safetensors", "experiment_cfg/metadata.json"}));
 
   std::string out, err;
   EXPECT_EQ(run_cli("verify --base " + q(base()) + " " + q(wa_output()), &out, &err), 0) << err;
@@ -551,7 +563,7 @@ TEST_F(CliE2E, AdapterOutputAppliedEqualsTheDenseMean) {
   }
   EXPECT_EQ(names, expected_modules());
   // Frozen normalization travels with the adapter, verbatim.
-  EXPECT_EQ(read_file(out_dir + "/experiment_cfg/metadata.json"), read_file(base() + "/experiment_cfg/metadata.json"));
+  EXPECT_EQ(read_file(out_dir + "/experiment_cfg/metadata.json"), read_file(expert(0) + "/experiment_cfg/metadata.json"));
   EXPECT_TRUE(fs::exists(out_dir + "/pwmerge.json"));
 }
 
@@ -1050,7 +1062,8 @@ TEST_F(CliE2E, LambdaZeroReproducesTheBaseShardsByteForByte) {
   const std::string out_dir = scratch_ / "zero";
   std::string out, err;
   ASSERT_EQ(run_cli(static_cmd("--method wa --lambda 0", out_dir), &out, &err), 0) << err;
-  for (const auto& f : files_below(base())) EXPECT_EQ(read_file(out_dir + "/" + f), read_file(base() + "/" + f)) << f;
+  for (const auto& f : files_below(base()))
+    if (f != "experiment_cfg/metadata.json") EXPECT_EQ(read_file(out_dir + "/" + f), read_file(base() + "/" + f)) << f;
 }
 
 TEST_F(CliE2E, ExpertsDirIgnoresFilesAndDuplicateNamesAreRefused) {

@@ -92,9 +92,9 @@ TEST(ServeCli, ReplayedLogGetsTheRoutersDecisions) {
   }
   std::vector<PeftAdapter> adapters;
   std::vector<std::string> names;
-  for (const auto& folder : list_expert_folders(dir / "bank/experts")) {
-    adapters.push_back(PeftAdapter::open(folder));
-    names.push_back(base_name(folder));
+  for (const auto& expert : list_expert_folders(dir / "bank/experts")) {
+    adapters.push_back(expert.open());
+    names.push_back(base_name(expert.folder));
   }
   const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
 

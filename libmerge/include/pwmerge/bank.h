@@ -73,7 +73,22 @@ class ExpertBank {
   std::vector<BankModule> modules_;
 };
 
-// Opens every subfolder of `folder` (symbolic links followed) in name order.
-std::vector<std::string> list_expert_folders(const std::string& folder);
+// One expert as the user gave it.
+struct ExpertSource {
+  std::string name;    // "" = default_expert_name(folder)
+  std::string folder;  // a local folder (a Hub id already resolved to its cache snapshot)
+  PeftAdapter open() const { return PeftAdapter::open(folder, name); }
+};
+
+// "NAME=DIR" or "DIR"; DIR may be a Hub id ("org/name[@rev]", resolved offline from the local
+// Hugging Face cache and then named after the repository unless NAME is given). An argument
+// that names an existing path is always a path, even with '=' in it.
+ExpertSource parse_expert_argument(const std::string& argument);
+
+// Every subfolder of `folder` (symbolic links followed) in name order. Each must hold
+// adapter_config.json (an adapter folder or a trainer's run folder with the adapter at its
+// root): one that does not is a kUsage error naming it, because a merge that quietly drops an
+// expert is lost work.
+std::vector<ExpertSource> list_expert_folders(const std::string& folder);
 
 }  // namespace pwmerge

@@ -1,12 +1,21 @@
 // pwmerge/synth.h — synthetic GR00T-N1.5-shaped banks for examples, tests and benchmarks.
 //
-// synthesize() writes
+// synthesize() writes what a user of Isaac-GR00T has on disk:
 //   OUT/base/      config.json, model-0000{1,2,3}-of-00003.safetensors + index,
-//                  experiment_cfg/metadata.json
-//   OUT/experts/expert-NN/   adapter_config.json + adapter_model.safetensors as the GR00T
-//                  fine-tuning script saves them (F32 factors, keys base_model.model.<module>
-//                  .lora_{A,B}.weight, explicit target_modules list), plus a copy of the
-//                  base's experiment_cfg/metadata.json.
+//                  experiment_cfg/metadata.json with the pre-training embodiments only
+//                  (gr1, oxe_droid, agibot_genie1; no new_embodiment)
+//   OUT/experts/expert-NN/   a fine-tuning run folder: adapter_config.json (PEFT 0.17's full
+//                  field set, target_modules shortened to suffixes as PEFT stores >= 20
+//                  targets), adapter_model.safetensors (F32 factors, keys base_model.model.
+//                  <module>.lora_{A,B}.weight), README.md, experiment_cfg/metadata.json
+//                  (new_embodiment only), trainer_state.json, and checkpoint-2000/ holding
+//                  the same adapter, metadata and trainer state.
+// With a shared interface (the default) every expert carries one metadata file whose
+// statistics are computed from the union of all tasks' synthetic trajectories; with
+// kTaskSpecific each carries its own task's statistics and saves its trained action encoder
+// and decoder whole (modules_to_save), so merging it is refused.
+// Layouts: all-linear (default) adapts the paper's 120 modules (q, k, v, out, ff of 16 DiT and
+// 4 VL self-attention blocks); qkv the public fine-tuning script's 60 (to_q, to_k, to_v).
 // Profiles: "gr00t-n1.5" has the real names and shapes of the N1.5 action head
 // (formats.md section 3); "gr00t-n1.5-tiny" keeps every name and divides every width by 16.
 // Shard 3 holds only the frozen, category-specific action interface and the embeddings, so
@@ -49,6 +58,9 @@
 namespace pwmerge {
 
 enum class SynthLayout { kAllLinear, kQkv };
+// kShared: one normalization for every expert (what merging needs); kTaskSpecific: the paper's
+// ablation bank, each expert with its own statistics and a trained action encoder/decoder.
+enum class SynthInterface { kShared, kTaskSpecific };
 
 struct SynthOptions {
   std::string profile = "gr00t-n1.5-tiny";  // gr00t-n1.5 | gr00t-n1.5-tiny
@@ -56,6 +68,7 @@ struct SynthOptions {
   std::uint64_t rank = 8;
   double alpha = 16;
   SynthLayout layout = SynthLayout::kAllLinear;
+  SynthInterface interface = SynthInterface::kShared;
   Dtype base_dtype = Dtype::kBF16;  // F32 or BF16
   std::uint64_t seed = 0;
   std::size_t contexts = 0;  // routing episodes written to OUT/contexts.safetensors

@@ -6,15 +6,18 @@
 //                 float arrays "max", "min", "mean", "std", "q01", "q99";
 //   "modalities": {"video" | "state" | "action": {key: {...}}};
 //   "embodiment_tag": the tag itself.
-// These statistics normalise states and actions; the action interface a merged policy keeps
-// frozen is defined by them, so experts must carry exactly the base's file.
+// These statistics normalise states and actions, so they are part of the action interface a
+// merged policy keeps frozen. A fine-tune writes only its own dataset's tag (usually
+// new_embodiment) with the statistics of its training data; the base checkpoint's file lists
+// the pre-training embodiments only. Experts are therefore compared with each other, never
+// with the base.
 //
 // Contract
 //  * parse_gr00t_metadata() validates the structure and throws kFormat naming the file and the
 //    JSON path of the first problem (e.g. new_embodiment.statistics.action.arm.q99).
 //  * first_metadata_difference() compares two parsed documents and returns the JSON path of
-//    the first differing statistic or field ("" when equal); used to explain why two files are
-//    not byte-identical.
+//    the first differing statistic or field ("" when equal): documents are compared by value
+//    (key order free, numbers compared exactly whether written as 1 or 1.0).
 #pragma once
 
 #include <pwmerge/formats/json.h>

@@ -103,16 +103,25 @@ struct AdapterProblem {
   std::string message;  // what pwmerge cannot merge, and why
 };
 
+// An expert's name when the user gives none: the folder's base name, except that a trainer's
+// `checkpoint-<step>` folder is named "<run>-checkpoint-<step>" after its run folder, so that
+// equal steps of different runs do not collide.
+std::string default_expert_name(const std::string& folder);
+// Names travel into manifests, routing decisions and calibration tensor names: a letter or
+// digit, then letters, digits, '.', '_' or '-', at most 128 characters.
+bool is_safe_expert_name(std::string_view name);
+
 class PeftAdapter {
  public:
-  static PeftAdapter open(const std::string& folder);
+  // `name` "" = default_expert_name(folder). An unsafe name is kUsage.
+  static PeftAdapter open(const std::string& folder, std::string name = {});
   PeftAdapter(PeftAdapter&&) = default;
   PeftAdapter& operator=(PeftAdapter&&) = default;
   PeftAdapter(const PeftAdapter&) = delete;
   PeftAdapter& operator=(const PeftAdapter&) = delete;
 
   const std::string& folder() const { return folder_; }
-  const std::string& name() const { return name_; }  // folder base name
+  const std::string& name() const { return name_; }  // as given, else default_expert_name()
   const AdapterConfig& config() const { return config_; }
   const SafetensorsFile& weights() const { return weights_; }
   const std::vector<LoraModule>& modules() const { return modules_; }  // sorted by module
