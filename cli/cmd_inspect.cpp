@@ -2,10 +2,14 @@
 #include "common.h"
 
 #include <pwmerge/compiler.h>
+#include <pwmerge/bank.h>
+#include <pwmerge/error.h>
 #include <pwmerge/formats/checkpoint.h>
+#include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/peft.h>
 #include <pwmerge/interface.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <map>
@@ -31,6 +35,50 @@ Json describe_tensors(const std::vector<const SafetensorsFile*>& files, const In
   return out;
 }
 
+// The embodiment tags of a folder's experiment_cfg/metadata.json (empty without one).
+Json embodiment_tags(const std::string& folder) {
+  std::error_code ec;
+  const fs::path meta = fs::path(folder) / kGr00tMetadataPath;
+  return fs::exists(meta, ec) ? Json(read_gr00t_metadata(meta.string()).embodiment_tags) : Json::array();
+}
+
+// A trainer's run folder keeps its saved checkpoints beside the final adapter.
+Json checkpoint_folders(const std::string& folder) {
+  std::vector<std::string> names;
+  for (const auto& entry : fs::directory_iterator(folder))
+    if (entry.is_directory() && entry.path().filename().string().rfind("checkpoint-", 0) == 0 &&
+        fs::exists(entry.path() / kAdapterConfigName))
+      names.push_back(entry.path().filename().string());
+  std::sort(names.begin(), names.end());
+  return names;
+}
+
+bool holds_expert_subfolder(const std::string& folder) {
+  for (const auto& entry : fs::directory_iterator(folder))
+    if (entry.is_directory() && fs::exists(entry.path() / kAdapterConfigName)) return true;
+  return false;
+}
+
+Json inspect_bank(const std::string& path, const std::string& interface) {
+  std::vector<PeftAdapter> adapters;
+  for (const auto& e : list_expert_folders(path)) adapters.push_back(e.open());
+  std::vector<const PeftAdapter*> ptrs;
+  for (const auto& a : adapters) ptrs.push_back(&a);
+  const InterfaceProfile profile = resolve_profile(interface, nullptr, ptrs);
+  Json experts = Json::array();
+  for (const auto& a : adapters)
+    experts.push_back({{"name", a.name()}, {"path", a.folder()}, {"modules", a.modules().size()}, {"r", a.config().r},
+                       {"embodiment_tags", embodiment_tags(a.folder())}, {"checkpoints", checkpoint_folders(a.folder())}});
+  Json shared = {{"profile", profile.name}, {"shared", true}};
+  try {
+    check_experts(profile, nullptr, ptrs);
+  } catch (const Error& e) {
+    shared["shared"] = false;
+    shared["problem"] = e.what();
+  }
+  return {{"kind", "bank"}, {"path", path}, {"experts", experts}, {"interface", shared}};
+}
+
 Json inspect_adapter(const std::string& path, const std::string& interface, bool list_all) {
   const PeftAdapter adapter = PeftAdapter::open(path);
   const AdapterConfig& c = adapter.config();
@@ -54,7 +102,8 @@ Json inspect_adapter(const std::string& path, const std::string& interface, bool
           {"use_rslora", c.use_rslora}, {"fan_in_fan_out", c.fan_in_fan_out}, {"module_count", adapter.modules().size()},
           {"ranks", rank_hist}, {"modules", modules}, {"saved_tensors", saved}, {"mergeable", problems.empty()},
           {"unsupported", problems}, {"tensors", describe_tensors({&adapter.weights()}, profile, list_all)},
-          {"interface", {{"profile", profile.name}, {"modules_on_frozen_tensors", touching}}}};
+          {"interface", {{"profile", profile.name}, {"modules_on_frozen_tensors", touching}}},
+          {"embodiment_tags", embodiment_tags(path)}, {"checkpoints", checkpoint_folders(path)}};
 }
 
 Json inspect_checkpoint(const std::string& path, const std::string& interface, bool list_all) {
@@ -63,19 +112,43 @@ Json inspect_checkpoint(const std::string& path, const std::string& interface, b
   std::vector<const SafetensorsFile*> files;
   for (const auto& s : ckpt.shards()) files.push_back(&s);
   Json out = {{"kind", "checkpoint"}, {"path", path}, {"sharded", ckpt.sharded()}, {"shards", ckpt.shard_names()},
-              {"tensors", describe_tensors(files, profile, list_all)}, {"interface", {{"profile", profile.name}}}};
+              {"tensors", describe_tensors(files, profile, list_all)}, {"interface", {{"profile", profile.name}}},
+              {"embodiment_tags", embodiment_tags(path)}};
   const fs::path manifest = fs::path(path) / kManifestName;
   std::error_code ec;
   if (fs::exists(manifest, ec)) {
     const Json m = read_json_file(manifest.string());
+    const Json recorded = m.contains("interface") ? m["interface"] : Json::object();
+    Json sources = Json::object();
+    for (const auto& f : recorded.value("frozen_files", Json::array()))
+      if (f.is_object() && f.contains("name")) sources[f["name"].get<std::string>()] = f.value("source", std::string("base"));
     out["merged_by_pwmerge"] = {{"merge", m.value("merge", Json::object())},
-                                {"interface_verified", m.contains("interface") ? m["interface"].value("verified", false) : false}};
+                                {"interface_verified", recorded.value("verified", false)},
+                                {"frozen_file_sources", sources}};
   }
   return out;
 }
 
+std::string tags_text(const Json& tags) {
+  if (tags.empty()) return "none (no experiment_cfg/metadata.json)";
+  std::string text;
+  for (const auto& t : tags) text += (text.empty() ? "" : ", ") + t.get<std::string>();
+  return text;
+}
+
 void print_human(const Json& j) {
   std::printf("%s: %s\n", j["kind"].get<std::string>().c_str(), j["path"].get<std::string>().c_str());
+  if (j["kind"] == "bank") {
+    for (const auto& e : j["experts"])
+      std::printf("  expert %s: %zu modules, r %llu, embodiment tags %s%s\n", e["name"].get<std::string>().c_str(),
+                  e["modules"].get<std::size_t>(), static_cast<unsigned long long>(e["r"].get<std::uint64_t>()),
+                  tags_text(e["embodiment_tags"]).c_str(), e["checkpoints"].empty() ? "" : (", checkpoints " + e["checkpoints"].dump()).c_str());
+    const Json& i = j["interface"];
+    std::printf("  action interface (%s): %s\n", i["profile"].get<std::string>().c_str(),
+                i["shared"].get<bool>() ? "shared by every expert" : ("NOT shared: " + i["problem"].get<std::string>()).c_str());
+    return;
+  }
+  std::printf("  embodiment tags: %s\n", tags_text(j["embodiment_tags"]).c_str());
   const Json& t = j["tensors"];
   std::printf("  tensors: %llu (%llu data bytes), dtypes %s\n", static_cast<unsigned long long>(t["tensor_count"].get<std::uint64_t>()),
               static_cast<unsigned long long>(t["data_bytes"].get<std::uint64_t>()), t["dtypes"].dump().c_str());
@@ -93,30 +166,38 @@ void print_human(const Json& j) {
     std::printf("  shards: %s\n", j["shards"].dump().c_str());
     std::printf("  frozen interface (%s): %zu frozen tensors present\n", j["interface"]["profile"].get<std::string>().c_str(),
                 t["frozen_tensors"].size());
-    if (j.contains("merged_by_pwmerge"))
-      std::printf("  merged by pwmerge: %s, interface verified: %s\n", j["merged_by_pwmerge"]["merge"].dump().c_str(),
-                  j["merged_by_pwmerge"]["interface_verified"].get<bool>() ? "yes" : "NO");
+    if (j.contains("merged_by_pwmerge")) {
+      const Json& m = j["merged_by_pwmerge"];
+      std::printf("  merged by pwmerge: %s, interface verified: %s\n", m["merge"].dump().c_str(),
+                  m["interface_verified"].get<bool>() ? "yes" : "NO");
+      for (const auto& [file, source] : m["frozen_file_sources"].items())
+        std::printf("  %s: the %s\n", file.c_str(), source == "experts" ? "experts' shared file" : "base's file");
+    }
   }
 }
 
 }  // namespace
 
 Command add_inspect(CLI::App& app) {
-  auto* cmd = app.add_subcommand("inspect", "Show what a checkpoint or a PEFT adapter folder holds");
+  auto* cmd = app.add_subcommand("inspect", "Show what a checkpoint, a PEFT adapter (or run) folder or a folder of experts holds");
   auto path = std::make_shared<std::string>();
   auto json = std::make_shared<bool>(false);
   auto all = std::make_shared<bool>(false);
   auto interface = std::make_shared<std::string>("auto");
-  cmd->add_option("PATH", *path, "Checkpoint folder, adapter folder or .safetensors file")->required();
+  cmd->add_option("PATH", *path, "Checkpoint folder, adapter or run folder, folder of experts, or .safetensors file")->required();
   cmd->add_option("--interface", *interface, "Frozen action interface: auto, none, gr00t-n1.5 or a profile JSON file")->capture_default_str();
   cmd->add_flag("--json", *json, "Print JSON on stdout");
   cmd->add_flag("--tensors", *all, "List every tensor");
   return {cmd, [=] {
             std::error_code ec;
             Json out;
-            if (fs::is_directory(*path, ec) && fs::exists(fs::path(*path) / kAdapterConfigName, ec)) {
+            const bool folder = fs::is_directory(*path, ec);
+            const auto holds = [&](std::string_view name) { return fs::exists(fs::path(*path) / name, ec); };
+            if (folder && holds(kAdapterConfigName)) {
               out = inspect_adapter(*path, *interface, *all);
-            } else if (fs::is_directory(*path, ec)) {
+            } else if (folder && !holds(kIndexFileName) && !holds(kSingleShardName) && holds_expert_subfolder(*path)) {
+              out = inspect_bank(*path, *interface);
+            } else if (folder) {
               out = inspect_checkpoint(*path, *interface, *all);
             } else {
               const SafetensorsFile file = SafetensorsFile::open(*path);
