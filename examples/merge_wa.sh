@@ -2,7 +2,8 @@
 # Walk-through on a bank pwmerge synthesises itself: a GR00T-N1.5-shaped base (tiny widths)
 # and four LoRA experts, merged by weighted averaging into one checkpoint, then verified; then
 # the paper's context-guided sparse merge on the bank's synthetic routing episodes.
-# Usage: examples/merge_wa.sh [OUT_DIR]   (needs a built tree: scripts/build.sh)
+# The experts are laid out as Isaac-GR00T's LoRA fine-tuning leaves its run folders.
+# Usage: examples/merge_wa.sh [OUT_DIR]   (needs a built pwmerge: scripts/build.sh)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 pwmerge="$root/build/cli/pwmerge"
@@ -13,7 +14,8 @@ mkdir -p "$out"
 echo "== 1. synthesise a base checkpoint and 4 experts (gr00t-n1.5-tiny, all-linear, rank 8)"
 "$pwmerge" synth --profile gr00t-n1.5-tiny --experts 4 --contexts 24 --out "$out/bank"
 
-echo "== 2. what an expert holds"
+echo "== 2. the experts: trainer run folders, one shared normalization (new_embodiment)"
+"$pwmerge" inspect "$out/bank/experts"
 "$pwmerge" inspect "$out/bank/experts/expert-00"
 
 echo "== 3. merge them with WA into a checkpoint (the action interface stays frozen)"

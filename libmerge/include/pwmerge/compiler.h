@@ -9,9 +9,14 @@
 // (lora_alpha = r, alpha_pattern = rank_pattern where ranks differ per module), optionally
 // truncated to --out-rank by SVD with the dropped energy reported.
 //
+// The profile's frozen files come from choose_frozen_files(): the experts' shared file (the
+// normalization they were post-trained under) replaces the base's; only when no expert carries
+// one does the output keep the base's.
+//
 // Both write pwmerge.json: tool version, merge method and parameters, lambda, sha256 of every
-// input and output file, the interface profile with the digests of every frozen tensor and
-// file, and each module's rank and method diagnostics.
+// input file (the whole base; of each expert the files read) and output file, the interface
+// profile with the digests of every frozen tensor and file (with each file's source, "experts"
+// or "base"), and each module's rank and method diagnostics.
 //
 // Several lambdas (a sweep) give one complete output per value in OUT/lambda-<value>/, from
 // one computation of every module's update: lambda only scales the final dW. Shards without
@@ -19,7 +24,8 @@
 //
 // Contract
 //  * Everything is written into a staging folder beside the destination, fsynced, re-checked
-//    (frozen tensors and files of a checkpoint output compared byte for byte with the base),
+//    (frozen tensors of a checkpoint output compared byte for byte with the base, frozen files
+//    with the copy they came from),
 //    then renamed into place. On any error nothing appears at the destination.
 //  * Modules are computed in parallel on `threads` workers while one writer streams tensors in
 //    file order; the bytes written do not depend on `threads`. At most a small window of

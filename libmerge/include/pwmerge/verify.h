@@ -6,8 +6,10 @@
 //  * the base given is the base the output was made from (sha256 of every base file);
 //  * the manifest says the frozen interface was enforced and verified;
 //  * every frozen tensor of the base is bit-identical in a checkpoint output (dtype, shape,
-//    bytes), no adapter output puts a LoRA on a frozen tensor, and every frozen file equals
-//    the base's byte for byte.
+//    bytes), no adapter output puts a LoRA on a frozen tensor, and every frozen file is as the
+//    manifest records it: source "base" equal to the base's byte for byte, source "experts"
+//    matching the recorded sha256, which must be the first expert's recorded input; a frozen
+//    file of the base that the manifest does not account for is a problem.
 // Contract: verify_output() throws only for unreadable inputs that prevent checking at all
 // (kIo / kFormat); findings are returned, never thrown.
 #pragma once
