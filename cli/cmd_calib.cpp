@@ -1,6 +1,7 @@
 // pwmerge calib reduce — streams raw SSR calibration inputs into a statistics file.
 #include "common.h"
 
+#include <pwmerge/formats/limits.h>
 #include <pwmerge/bank.h>
 #include <pwmerge/ssr.h>
 
@@ -72,7 +73,8 @@ Command add_calib(CLI::App& app) {
   reduce->add_option("--experts-dir", args->experts_dir, "Folder whose subfolders (name order) are the experts");
   reduce->add_option("--raw", args->raw, "Raw calibration file (repeat; rows of the same module and expert add up)")->required();
   reduce->add_option("--out", args->out, "Statistics file to write (must not exist unless --force)")->required();
-  reduce->add_option("--threads", args->threads, "Worker threads (0 = all cores); the output is the same for any value")->capture_default_str();
+  reduce->add_option("--threads", args->threads, "Worker threads (0 = all cores); the output is the same for any value")
+      ->check(CLI::Range(0u, limits::max_worker_threads()))->capture_default_str();
   reduce->add_flag("--force", args->force, "Replace an existing statistics file");
   reduce->add_flag("--json", args->json, "Print a JSON summary on stdout");
   return {cmd, [args] { return run_reduce(*args); }};

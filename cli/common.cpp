@@ -2,6 +2,7 @@
 
 #include <pwmerge/bank.h>
 
+#include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 
 #include <atomic>
@@ -55,8 +56,7 @@ void ProgressBar::update(std::size_t done, std::size_t total) {
 void log_line(const std::string& text) { std::fprintf(stderr, "pwmerge: %s\n", text.c_str()); }
 
 namespace {
-volatile std::sig_atomic_t g_interrupted = 0;
-extern "C" void on_interrupt(int) { g_interrupted = 1; }
+extern "C" void on_interrupt(int) { request_cancel(); }
 }  // namespace
 
 void install_interrupt_handlers() {
@@ -64,10 +64,8 @@ void install_interrupt_handlers() {
   std::signal(SIGTERM, on_interrupt);
 }
 
-void throw_if_interrupted() {
-  if (g_interrupted) throw Error(ErrorCategory::kIo, "", "", Error::kNoOffset, "interrupted; nothing was written");
-}
+void throw_if_interrupted() { throw_if_cancelled(); }
 
-bool interrupt_requested() { return g_interrupted != 0; }
+bool interrupt_requested() { return cancel_requested(); }
 
 }  // namespace pwmerge::cli

@@ -2,6 +2,8 @@
 
 #include "common.h"
 
+#include <pwmerge/formats/limits.h>
+#include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/hf_cache.h>
 
 #include <filesystem>
@@ -33,6 +35,14 @@ BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::
 
   in.profile = resolve_profile(args.interface, base_folder.empty() ? nullptr : &base_folder, adapter_ptrs);
   in.interface_checks_disabled = args.allow_interface_changes;
+  std::error_code ec;
+  if (in.profile.empty())
+    for (const auto* a : adapter_ptrs)
+      if (std::filesystem::exists(std::filesystem::path(a->folder()) / kGr00tMetadataPath, ec)) {
+        log_line("WARNING: --interface " + args.interface + ": expert '" + a->name() + "' carries " + std::string(kGr00tMetadataPath) +
+                 " but no interface is enforced; the output does not carry the experts' normalization (use --interface auto)");
+        break;
+      }
   if (args.allow_interface_changes) {
     log_line("WARNING: --allow-interface-changes: experts may change the frozen action interface (" + in.profile.name +
              "); the merged policy's normalization statistics, action encoder or decoder may then differ from the base's,");
@@ -52,6 +62,7 @@ void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required) {
   cmd->add_option("--dtype", args.dtype, "dtype of merged tensors: base, f32, bf16, f16 (other tensors are copied as they are)")
       ->check(CLI::IsMember({"base", "f32", "bf16", "f16"}))->capture_default_str();
   cmd->add_option("--threads", args.threads, "Worker threads (0 = all cores); the output is the same for any value")
+      ->check(CLI::Range(0u, limits::max_worker_threads()))
       ->capture_default_str();
   cmd->add_option("--out-rank", args.out_rank, "Adapter output: truncate each module to this rank by SVD (reports dropped energy)");
   cmd->add_flag("--force", args.force, "Replace an existing output folder");

@@ -14,6 +14,7 @@ add_library(pwmerge_formats
   src/sha256.cpp
   src/calibration.cpp
   src/folder.cpp
+  src/cancel.cpp
   src/hf_cache.cpp)
 add_library(pwmerge::formats ALIAS pwmerge_formats)
 target_include_directories(pwmerge_formats PUBLIC

@@ -1,5 +1,6 @@
 #include <pwmerge/formats/output.h>
 
+#include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 
 #include <cerrno>
@@ -12,6 +13,8 @@
 #include <stdlib.h>
 #include <sys/stat.h>
 #include <unistd.h>
+
+#include "unique_fd.h"
 
 namespace pwmerge {
 namespace fs = std::filesystem;
@@ -33,15 +36,9 @@ void write_all(int fd, const std::byte* data, std::size_t size, const std::strin
 }
 
 void fsync_path(const std::string& path, bool directory) {
-  const int fd = ::open(path.c_str(), (directory ? O_RDONLY | O_DIRECTORY : O_RDONLY) | O_CLOEXEC);
-  if (fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open to sync: " + errno_text());
-  const int rc = ::fsync(fd);
-  const int saved = errno;
-  ::close(fd);
-  if (rc != 0) {
-    errno = saved;
-    throw_error(ErrorCategory::kIo, path, "fsync failed: " + errno_text());
-  }
+  const detail::UniqueFd fd(::open(path.c_str(), (directory ? O_RDONLY | O_DIRECTORY : O_RDONLY) | O_CLOEXEC));
+  if (fd.fd < 0) throw_error(ErrorCategory::kIo, path, "cannot open to sync: " + errno_text());
+  if (::fsync(fd.fd) != 0) throw_error(ErrorCategory::kIo, path, "fsync failed: " + errno_text());
 }
 
 }  // namespace
@@ -103,43 +100,38 @@ void OutputFile::append_from_file(const std::string& source_path, std::uint64_t 
   PWM_ASSERT(fd_ >= 0);
   flush_buffer();
   hasher_.reset();  // the kernel copies these bytes; they are never seen here
-  const int in = ::open(source_path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (in < 0) throw_error(ErrorCategory::kIo, source_path, "cannot open for reading: " + errno_text());
+  const detail::UniqueFd in(::open(source_path.c_str(), O_RDONLY | O_CLOEXEC));
+  if (in.fd < 0) throw_error(ErrorCategory::kIo, source_path, "cannot open for reading: " + errno_text());
   auto in_offset = static_cast<off64_t>(offset);
   std::uint64_t left = length;
   bool fallback = false;
+  // Bounded steps, so an interrupt stops a multi-GB copy within a fraction of a second.
+  constexpr std::uint64_t kStep = 64ull << 20;
   while (left > 0 && !fallback) {
-    const ssize_t n = ::copy_file_range(in, &in_offset, fd_, nullptr, left, 0);
+    throw_if_cancelled();
+    const ssize_t n = ::copy_file_range(in.fd, &in_offset, fd_, nullptr, std::min(left, kStep), 0);
     if (n < 0 && errno == EINTR) continue;
     if (n < 0 && (errno == EXDEV || errno == ENOSYS || errno == EOPNOTSUPP || errno == EINVAL)) {
       fallback = true;
       break;
     }
-    if (n < 0) {
-      const std::string text = errno_text();
-      ::close(in);
-      throw_error(ErrorCategory::kIo, path_, "copy from " + source_path + " failed: " + text);
-    }
-    if (n == 0) {
-      ::close(in);
-      throw_error(ErrorCategory::kIo, source_path, "file ended before byte " + std::to_string(offset + length));
-    }
+    if (n < 0) throw_error(ErrorCategory::kIo, path_, "copy from " + source_path + " failed: " + errno_text());
+    if (n == 0)
+      throw_error(ErrorCategory::kIo, source_path,
+                  "file ended before byte " + std::to_string(offset + length) + "; it changed during the merge");
     left -= static_cast<std::uint64_t>(n);
   }
   std::vector<std::byte> chunk(fallback ? kBufferBytes : 0);
   while (left > 0) {
-    const ssize_t n = ::pread(in, chunk.data(), std::min<std::uint64_t>(left, chunk.size()), in_offset);
+    throw_if_cancelled();
+    const ssize_t n = ::pread(in.fd, chunk.data(), std::min<std::uint64_t>(left, chunk.size()), in_offset);
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      const std::string text = n < 0 ? errno_text() : "unexpected end of file";
-      ::close(in);
-      throw_error(ErrorCategory::kIo, source_path, "read failed: " + text);
-    }
+    if (n <= 0)
+      throw_error(ErrorCategory::kIo, source_path, n < 0 ? "read failed: " + errno_text() : "unexpected end of file; it changed during the merge");
     write_all(fd_, chunk.data(), static_cast<std::size_t>(n), path_);
     in_offset += n;
     left -= static_cast<std::uint64_t>(n);
   }
-  ::close(in);
   written_ += length;
 }
 

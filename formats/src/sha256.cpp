@@ -1,5 +1,6 @@
 #include <pwmerge/formats/sha256.h>
 
+#include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 
 #include <cerrno>
@@ -7,6 +8,8 @@
 #include <vector>
 #include <fcntl.h>
 #include <unistd.h>
+
+#include "unique_fd.h"
 
 #include <openssl/evp.h>
 
@@ -52,23 +55,19 @@ std::string sha256_hex(std::span<const std::byte> bytes) {
 std::string sha256_file(const std::string& path) {
   // Plain reads through one buffer rather than a mapping: hashing a multi-GB checkpoint must
   // not grow the resident set.
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0) throw_error(ErrorCategory::kIo, path, std::string("cannot open for reading: ") + std::strerror(errno));
-  ::posix_fadvise(fd, 0, 0, POSIX_FADV_SEQUENTIAL);
+  const detail::UniqueFd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
+  if (fd.fd < 0) throw_error(ErrorCategory::kIo, path, std::string("cannot open for reading: ") + std::strerror(errno));
+  ::posix_fadvise(fd.fd, 0, 0, POSIX_FADV_SEQUENTIAL);
   std::vector<std::byte> buffer(4 << 20);
   Sha256 h;
   for (;;) {
-    const ssize_t n = ::read(fd, buffer.data(), buffer.size());
+    throw_if_cancelled();
+    const ssize_t n = ::read(fd.fd, buffer.data(), buffer.size());
     if (n < 0 && errno == EINTR) continue;
-    if (n < 0) {
-      const std::string text = std::strerror(errno);
-      ::close(fd);
-      throw_error(ErrorCategory::kIo, path, "read failed: " + text);
-    }
+    if (n < 0) throw_error(ErrorCategory::kIo, path, std::string("read failed: ") + std::strerror(errno));
     if (n == 0) break;
     h.update(std::span<const std::byte>(buffer.data(), static_cast<std::size_t>(n)));
   }
-  ::close(fd);
   return h.hex_digest();
 }
 

@@ -1,5 +1,7 @@
 #include <pwmerge/bank.h>
 
+#include "finite.h"
+
 #include <pwmerge/error.h>
 #include <pwmerge/formats/hf_cache.h>
 
@@ -15,14 +17,7 @@ namespace {
 
 using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
-// True when no value is NaN or infinite: an all-ones exponent, tested on the bits so that the
-// loop vectorises (std::isfinite in a loop does not).
-bool all_finite(std::span<const double> values) {
-  constexpr std::uint64_t kExponent = 0x7ff0000000000000ull;
-  std::uint64_t bad = 0;
-  for (const double v : values) bad |= (std::bit_cast<std::uint64_t>(v) & kExponent) == kExponent;
-  return bad == 0;
-}
+using detail::all_finite;
 
 RowMajor read_factor(const SafetensorsFile& file, const TensorInfo& t) {
   RowMajor values(static_cast<Eigen::Index>(t.shape[0]), static_cast<Eigen::Index>(t.shape[1]));

@@ -1,19 +1,23 @@
 #include <pwmerge/compiler.h>
 
+#include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 #include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/gr00t_metadata.h>
+#include <pwmerge/formats/limits.h>
 #include <pwmerge/formats/output.h>
 #include <pwmerge/formats/safetensors_writer.h>
 #include <pwmerge/formats/sha256.h>
 #include <pwmerge/operators.h>
 #include <pwmerge/version.h>
 
+#include "finite.h"
 #include "gemm.h"
 #include "thread_pool.h"
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <future>
@@ -85,10 +89,36 @@ std::unique_ptr<float[]> read_weights(const Checkpoint& base, const BankModule& 
   return w;
 }
 
+// A merged tensor with an infinite or NaN element (or one F16 cannot hold) is never written:
+// the error names the module, the first such element and the expert with the largest scale,
+// the usual cause (lora_alpha 1e300, --weights 1e308).
+void require_finite(const ExpertBank& bank, const BankModule& module, std::span<const float> values, Dtype out_dtype) {
+  constexpr float kF16Max = 65504.0f;
+  const bool f16 = out_dtype == Dtype::kF16;
+  if (detail::all_finite(values) && (!f16 || std::none_of(values.begin(), values.end(), [](float v) { return std::fabs(v) > kF16Max; })))
+    return;
+  std::size_t i = 0;
+  while (i < values.size() && std::isfinite(values[i]) && !(f16 && std::fabs(values[i]) > kF16Max)) ++i;
+  const ModuleEntry* largest = &module.entries.front();
+  for (const auto& e : module.entries)
+    if (std::fabs(e.scale) > std::fabs(largest->scale)) largest = &e;
+  const std::size_t cols = std::max<std::size_t>(1, values.size() / std::max<std::uint64_t>(1, module.rows));
+  const auto g = [](double x) {
+    char text[32];
+    std::snprintf(text, sizeof text, "%g", x);
+    return std::string(text);
+  };
+  throw Error(ErrorCategory::kNumeric, "", module.base_tensor, Error::kNoOffset,
+              "the merged tensor is " + std::string(std::isfinite(values[i]) ? "out of the F16 range" : "not finite") + " at element [" +
+                  std::to_string(i / cols) + ", " + std::to_string(i % cols) + "] (" + g(values[i]) +
+                  "); the experts' scales or weights are too large (the largest scale is expert '" + bank.experts()[largest->expert].name() +
+                  "': " + g(largest->scale) + ")");
+}
+
 // w += lambda dW in place (w is the module's m x n weight, row-major), then encoded in
 // `out_dtype`. `a` is the low-rank A factor already in float (shared by every lambda). The
 // experts' factors were checked finite when loaded; W0 is the base's own value.
-Buffer fold_into(std::span<float> w, const BankModule& module, const ModuleUpdate& update, const RowMajorF& a, double lambda,
+Buffer fold_into(std::span<float> w, const ExpertBank& bank, const BankModule& module, const ModuleUpdate& update, const RowMajorF& a, double lambda,
                  Dtype out_dtype) {
   const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
   if (update.is_dense()) {
@@ -100,6 +130,7 @@ Buffer fold_into(std::span<float> w, const BankModule& module, const ModuleUpdat
     detail::gemm_accumulate_f32(static_cast<std::size_t>(m), static_cast<std::size_t>(n), static_cast<std::size_t>(b.cols()), b.data(),
                                 static_cast<std::size_t>(b.cols()), a.data(), static_cast<std::size_t>(n), w.data(), static_cast<std::size_t>(n));
   }
+  require_finite(bank, module, w, out_dtype);
   Buffer out(w.size() * (dtype_bits(out_dtype) / 8));
   encode_from_float(out_dtype, w, std::span<std::byte>(out.data.get(), out.size));
   return out;
@@ -143,6 +174,8 @@ class Compilation {
  public:
   Compilation(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress)
       : request_(request), options_(options), progress_(progress), pool_(options.resolved_threads()) {
+    // pool_ is the last member: destroyed first, it discards queued modules and joins the
+    // running ones while everything they read is still alive (an error or an interrupt).
     for (const auto& m : request.bank->modules()) by_tensor_.emplace(m.base_tensor, &m);
     frozen_files_ = choose_frozen_files(request.profile, request.base ? &request.base->folder() : nullptr, request.bank->expert_pointers());
     // A sweep holds one result per value for every module in flight: keep fewer in flight.
@@ -215,6 +248,7 @@ class Compilation {
   // W0 is read and decoded once per module, whatever the number of lambdas: every variant but
   // the last folds into a copy, the last into W0 itself.
   ModuleResult fold_all(const BankModule& module, Dtype dtype) const {
+    throw_if_cancelled();
     const ModuleUpdate update = request_.update(module);
     const std::size_t numel = module.rows * module.cols;
     const std::unique_ptr<float[]> w0 = read_weights(*request_.base, module);
@@ -224,7 +258,7 @@ class Compilation {
     for (std::size_t v = 0; v < variants_.size(); ++v) {
       const bool last = v + 1 == variants_.size();
       if (!last) std::copy_n(w0.get(), numel, copy.get());
-      r.tensors.push_back(fold_into(std::span<float>(last ? w0.get() : copy.get(), numel), module, update, a, variants_[v].lambda, dtype));
+      r.tensors.push_back(fold_into(std::span<float>(last ? w0.get() : copy.get(), numel), *request_.bank, module, update, a, variants_[v].lambda, dtype));
     }
     r.report = {module.module, update.is_dense() ? static_cast<std::int64_t>(std::min(module.rows, module.cols)) : update.low_rank.rank(),
                 0.0, update.diagnostics};
@@ -232,6 +266,7 @@ class Compilation {
   }
 
   ModuleResult factors_all(const BankModule& module) const {
+    throw_if_cancelled();
     const ModuleUpdate merged = request_.update(module);
     TruncationReport truncation;
     const LowRankUpdate update = adapter_update(module, merged, options_, &truncation);
@@ -244,6 +279,9 @@ class Compilation {
     for (const auto& v : variants_) {
       // PEFT's convention: Linear stores lora_B [out, k] @ lora_A [k, in]; Conv1D the transpose.
       const auto b = v.lambda * update.b;
+      const Eigen::MatrixXf bf = b.cast<float>(), af = update.a.cast<float>();
+      require_finite(*request_.bank, module, std::span<const float>(bf.data(), static_cast<std::size_t>(bf.size())), Dtype::kF32);
+      require_finite(*request_.bank, module, std::span<const float>(af.data(), static_cast<std::size_t>(af.size())), Dtype::kF32);
       if (module.fan_in_fan_out) r.factors.emplace_back(encode_f32(b.transpose()), encode_f32(update.a.transpose()));
       else r.factors.emplace_back(encode_f32(update.a), encode_f32(b));
     }
@@ -292,6 +330,7 @@ class Compilation {
           futures[next] = pool_.submit([this, module, dtype] { return fold_all(*module, dtype); });
           ++in_flight;
         }
+        throw_if_cancelled();
         const TensorInfo& t = shard.tensors()[i];
         if (merged[i]) {
           ModuleResult result = futures[i].get();
@@ -376,6 +415,7 @@ class Compilation {
     }
     std::size_t submitted = 0;
     for (const auto& p : plans) {
+      throw_if_cancelled();
       const auto [mi, is_a] = tensor_to_module.at(p.name);
       for (; submitted < order.size() && submitted <= position[mi] + window_; ++submitted) {
         const BankModule* module = &modules[order[submitted]];
@@ -544,7 +584,6 @@ class Compilation {
   const CompileRequest& request_;
   const CompileOptions& options_;
   const ProgressCallback& progress_;
-  detail::ThreadPool pool_;
   std::unordered_map<std::string, const BankModule*> by_tensor_;
   std::vector<Variant> variants_;
   std::size_t window_ = 1;
@@ -554,6 +593,7 @@ class Compilation {
   std::unordered_map<std::string, std::string> digests_;  // absolute path -> sha256
   std::vector<std::pair<std::string, std::string>> copies_;  // (source, destination) copied verbatim
   CompileReport report_;
+  detail::ThreadPool pool_;  // last: see the constructor
 };
 
 }  // namespace
@@ -584,6 +624,9 @@ bool CompileOptions::is_valid(bool have_base, std::string* error) const {
   if (out_dir.empty()) return fail("--out = \"\", violated constraint: an output folder is required");
   if (format == OutputFormat::kCheckpoint && !have_base)
     return fail("--base = (none), violated constraint: checkpoint output needs --base (or use --format adapter)");
+  if (threads > limits::max_worker_threads())
+    return fail("--threads = " + std::to_string(threads) + ", violated constraint: at most " + std::to_string(limits::max_worker_threads()) +
+                " (" + std::to_string(limits::kMaxThreadsPerCore) + " per core)");
   if (out_rank && *out_rank < 1) return fail("--out-rank = " + std::to_string(*out_rank) + ", violated constraint: out-rank >= 1");
   if (out_rank && format != OutputFormat::kAdapter)
     return fail("--out-rank is set, violated constraint: --out-rank applies to --format adapter only");

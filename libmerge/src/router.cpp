@@ -1,5 +1,6 @@
 #include <pwmerge/router.h>
 
+#include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 
 #include "gemm.h"
@@ -315,6 +316,7 @@ std::vector<RoutingDecision> route_episodes(const Router& router, const ContextF
       throw_error(ErrorCategory::kUsage, file.path(), "episode " + std::to_string(e) + " does not exist: the file holds " +
                                                           std::to_string(file.episodes()) + " episodes");
   const auto route_one = [&](std::uint64_t e) {
+    throw_if_cancelled();
     try {
       return router.route(file.episode(e));
     } catch (const Error& error) {

@@ -2,6 +2,7 @@
 // and checked against the bank, and written.
 #include <pwmerge/ssr.h>
 
+#include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 #include <pwmerge/formats/output.h>
 #include <pwmerge/formats/safetensors_writer.h>
@@ -45,6 +46,7 @@ SsrModuleStats accumulate_module(const ExpertBank& bank, const BankModule& modul
   RowMatrixXd chunk;
   for (const RawSource& s : sources) {
     for (std::uint64_t first = 0; first < s.tensor->rows(); first += chunk_rows) {
+      throw_if_cancelled();
       const std::uint64_t count = std::min(chunk_rows, s.tensor->rows() - first);
       chunk.resize(static_cast<Eigen::Index>(count), width);
       s.file->read_rows(*s.tensor, first, std::span<double>(chunk.data(), static_cast<std::size_t>(chunk.size())));

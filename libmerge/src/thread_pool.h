@@ -1,5 +1,8 @@
 // A fixed pool of worker threads running submitted tasks in FIFO order. Results come back as
 // futures, exceptions included, so a worker's error is rethrown where the result is consumed.
+// Destruction discards the tasks still queued (their futures report a broken promise) and
+// joins the running ones: on an error or an interrupt nothing queued runs against state that
+// is being torn down. An owner whose tasks read its members declares the pool last.
 // Each task runs on one thread with single-threaded Eigen, so results never depend on the
 // number of workers.
 #pragma once
@@ -23,6 +26,7 @@ class ThreadPool {
     {
       std::lock_guard lock(mutex_);
       stopping_ = true;
+      queue_.clear();
     }
     wake_.notify_all();
     for (auto& w : workers_) w.join();

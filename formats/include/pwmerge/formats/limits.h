@@ -1,8 +1,10 @@
 // pwmerge/formats/limits.h — every limit applied to untrusted input, in one place.
 #pragma once
 
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
+#include <thread>
 
 namespace pwmerge::limits {
 
@@ -21,5 +23,10 @@ inline constexpr std::size_t kMaxRegexBytes = 16 << 10;
 inline constexpr std::size_t kMaxRegexNesting = 128;
 // Module names matched against those patterns (matching also recurses per character).
 inline constexpr std::size_t kMaxModuleNameBytes = 4096;
+
+// Worker threads: more than a few per core only costs memory and start-up time (100000 asked
+// for started 28000 threads before the machine refused).
+inline constexpr unsigned kMaxThreadsPerCore = 8;
+inline unsigned max_worker_threads() { return kMaxThreadsPerCore * std::max(1u, std::thread::hardware_concurrency()); }
 
 }  // namespace pwmerge::limits
