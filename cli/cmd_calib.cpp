@@ -2,6 +2,7 @@
 #include "common.h"
 
 #include <pwmerge/formats/limits.h>
+#include <pwmerge/formats/output.h>
 #include <pwmerge/bank.h>
 #include <pwmerge/ssr.h>
 
@@ -27,7 +28,13 @@ int run_reduce(const ReduceArgs& args) {
   if (!args.force && std::filesystem::exists(std::filesystem::symlink_status(args.out, ec)))
     throw UsageError("--out " + args.out + " exists; pass --force to replace it");
   std::vector<PeftAdapter> adapters;
-  for (const auto& f : expert_folders(args.experts, args.experts_dir)) adapters.push_back(f.open());
+  const auto experts = expert_folders(args.experts, args.experts_dir);
+  std::vector<std::string> inputs = args.raw;
+  for (const auto& f : experts) {
+    adapters.push_back(f.open());
+    inputs.push_back(f.folder);
+  }
+  require_output_outside_inputs(args.out, inputs);
   const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
   SsrStatistics stats;
   {

@@ -97,6 +97,8 @@ int run_route(const RouteArgs& args) {
     request.base = in.base_ptr();
     request.profile = in.profile;
     request.interface_checks_disabled = in.interface_checks_disabled;
+    request.other_inputs = in.listed_folders;
+    request.other_inputs.push_back(args.context);
     request.update = routed_update(bank, decision);
     request.update_rank = routed_rank(decision);
     request.merge_record = {{"method", "context-guided"},

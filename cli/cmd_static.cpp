@@ -57,6 +57,8 @@ int run_static(const StaticArgs& args) {
   const double load_s = clock.seconds();
   request.bank = &bank;
   request.base = in.base_ptr();
+  request.other_inputs = in.listed_folders;
+  if (!args.calib.empty()) request.other_inputs.push_back(args.calib);
   SsrStatistics ssr_stats;
   if (merge.method == MergeMethod::kSSR) {
     CalibrationKind kind = CalibrationKind::kRaw;

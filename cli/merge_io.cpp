@@ -26,6 +26,7 @@ BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::
   const auto folders = expert_folders(args.experts, args.experts_dir);
   if (validate_count) validate_count(folders.size());
   BankInputs in;
+  if (!args.experts_dir.empty()) in.listed_folders.push_back(args.experts_dir);
   const std::string base_folder = resolve_model_path(args.base);  // a folder or a Hub id
   if (!base_folder.empty()) in.base.emplace(Checkpoint::open(base_folder));
   std::vector<PeftAdapter> adapters;

@@ -32,6 +32,8 @@ struct BankInputs {
   InterfaceProfile profile;
   bool interface_checks_disabled = false;
   std::unique_ptr<ExpertBank> bank;
+  // --experts-dir: an output inside it would be taken for an expert by the next run.
+  std::vector<std::string> listed_folders;
   const Checkpoint* base_ptr() const { return base ? &*base : nullptr; }
 };
 

@@ -166,6 +166,34 @@ void copy_file_verbatim(const std::string& source, const std::string& destinatio
   out.finish();
 }
 
+namespace {
+// Whether `inner` is `outer` or lies below it (both absolute and normalised).
+bool is_within(const fs::path& inner, const fs::path& outer) {
+  auto i = inner.begin();
+  for (auto o = outer.begin(); o != outer.end(); ++o, ++i) {
+    if (o->empty()) continue;  // a trailing separator
+    if (i == inner.end() || *i != *o) return false;
+  }
+  return true;
+}
+}  // namespace
+
+void require_output_outside_inputs(const std::string& output, const std::vector<std::string>& inputs) {
+  std::error_code ec;
+  const fs::path out = fs::weakly_canonical(fs::absolute(output), ec);
+  if (ec) throw_error(ErrorCategory::kIo, output, "cannot resolve the output path: " + ec.message());
+  for (const auto& input : inputs) {
+    if (input.empty()) continue;
+    const fs::path in = fs::weakly_canonical(fs::absolute(input), ec);
+    if (ec) continue;  // an input that does not resolve is refused where it is opened
+    if (is_within(out, in))
+      throw_error(ErrorCategory::kUsage, output,
+                  out == in ? "is an input (" + input + "); choose another output" : "lies inside the input " + input + "; choose an output outside it");
+    if (is_within(in, out))
+      throw_error(ErrorCategory::kUsage, output, "contains the input " + input + "; replacing it would destroy that input");
+  }
+}
+
 StagedDirectory::StagedDirectory(std::string destination, bool overwrite)
     : destination_(std::move(destination)), overwrite_(overwrite) {
   while (destination_.size() > 1 && destination_.back() == '/') destination_.pop_back();

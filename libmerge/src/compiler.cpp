@@ -673,6 +673,18 @@ CompileReport compile(const CompileRequest& request, const CompileOptions& optio
         throw_error(ErrorCategory::kUsage, "", "lambda value " + lambda_folder_name(request.lambdas[i]).substr(7) + " is listed twice");
   std::string error;
   if (!options.is_valid(request.base != nullptr, &error)) throw_error(ErrorCategory::kUsage, "", error);
+  // Every input, and every file of the base by its resolved target too (a Hugging Face cache
+  // snapshot links into ../../blobs/, which an output must not replace either).
+  std::vector<std::string> inputs = request.other_inputs;
+  if (request.base) {
+    inputs.push_back(request.base->folder());
+    for (const auto& rel : regular_files_below(request.base->folder())) inputs.push_back((fs::path(request.base->folder()) / rel).string());
+  }
+  for (const auto& e : request.bank->experts()) {
+    inputs.push_back(e.folder());
+    inputs.push_back(e.weights().path());
+  }
+  require_output_outside_inputs(options.out_dir, inputs);
   return Compilation(request, options, progress).run();
 }
 

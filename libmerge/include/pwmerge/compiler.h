@@ -23,6 +23,8 @@
 // adapted tensors are then copied once per value, never re-encoded.
 //
 // Contract
+//  * The destination (and so its staging folder) may not be, contain or lie inside any input,
+//    symlinks resolved, whatever --force says (require_output_outside_inputs).
 //  * Everything is written into a staging folder beside the destination, fsynced, re-checked
 //    (frozen tensors of a checkpoint output compared byte for byte with the base, frozen files
 //    with the copy they came from),
@@ -80,6 +82,9 @@ struct CompileRequest {
   std::size_t modules_in_flight = 0;
   // Method and parameters, recorded verbatim in the manifest.
   Json merge_record;
+  // Files read besides the base and the experts (calibration data, a context file): like them,
+  // never replaced or written into by the output.
+  std::vector<std::string> other_inputs;
 };
 
 struct ModuleReport {

@@ -19,6 +19,7 @@
 #include <memory>
 #include <span>
 #include <string>
+#include <vector>
 
 namespace pwmerge {
 
@@ -65,6 +66,13 @@ std::string staging_path_for(const std::string& destination);
 // Renames a finished (fsynced) staged file onto `destination` and fsyncs the folder: without
 // `overwrite` an existing destination is refused (kUsage) and left alone.
 void rename_into_place(const std::string& staged, const std::string& destination, bool overwrite);
+
+// Refuses an output that is, contains or lies inside any of `inputs` (files or folders),
+// compared after resolving symbolic links, so no --force can replace or write into an input:
+// kUsage naming both paths. The staging folder is a sibling of the output, so an output
+// outside every input keeps its staging outside too, unless it sits directly beside an input
+// folder's files, which then means the output is inside it.
+void require_output_outside_inputs(const std::string& output, const std::vector<std::string>& inputs);
 
 class StagedDirectory {
  public:
