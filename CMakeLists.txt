@@ -35,6 +35,7 @@ if(NOT TARGET PWMERGE::OpenBLAS)
   target_link_libraries(PWMERGE::OpenBLAS INTERFACE ${OpenBLAS_LIBRARIES})
 endif()
 find_package(LCM REQUIRED)
+find_package(RE2 REQUIRED)
 
 include(PwmergeWarnings)
 

@@ -15,12 +15,13 @@ add_library(pwmerge_formats
   src/calibration.cpp
   src/folder.cpp
   src/cancel.cpp
-  src/hf_cache.cpp)
+  src/hf_cache.cpp
+  src/pattern.cpp)
 add_library(pwmerge::formats ALIAS pwmerge_formats)
 target_include_directories(pwmerge_formats PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(pwmerge_formats
   PUBLIC nlohmann_json::nlohmann_json
-  PRIVATE pwmerge_flags OpenSSL::Crypto)
+  PRIVATE pwmerge_flags OpenSSL::Crypto RE2::RE2)
 target_compile_features(pwmerge_formats PUBLIC cxx_std_20)
 add_subdirectory(lcm)

@@ -58,4 +58,9 @@ void assert_fail(const char* expr, const char* file, int line) {
   std::abort();
 }
 
+std::string abbreviated(std::string_view text, std::size_t max) {
+  if (text.size() <= max) return std::string(text);
+  return std::string(text.substr(0, max)) + "... (" + std::to_string(text.size()) + " bytes)";
+}
+
 }  // namespace pwmerge

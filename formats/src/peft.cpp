@@ -9,34 +9,13 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
-#include <regex>
 
 namespace pwmerge {
 namespace fs = std::filesystem;
 namespace {
 
 [[noreturn]] void config_error(const std::string& source, const std::string& field, const std::string& detail) {
-  throw_error(ErrorCategory::kConfig, source, "field '" + field + "' " + detail);
-}
-
-std::regex compile_regex(const std::string& pattern, const std::string& source, const std::string& field) {
-  if (pattern.size() > limits::kMaxRegexBytes)
-    config_error(source, field, "holds a regular expression of " + std::to_string(pattern.size()) +
-                                    " bytes, more than the limit of " + std::to_string(limits::kMaxRegexBytes));
-  std::size_t depth = 0, max_depth = 0;
-  for (std::size_t i = 0; i < pattern.size(); ++i) {
-    if (pattern[i] == '\\') ++i;
-    else if (pattern[i] == '(') max_depth = std::max(max_depth, ++depth);
-    else if (pattern[i] == ')' && depth > 0) --depth;
-  }
-  if (max_depth > limits::kMaxRegexNesting)
-    config_error(source, field, "holds a regular expression nesting " + std::to_string(max_depth) +
-                                    " groups deep, more than the limit of " + std::to_string(limits::kMaxRegexNesting));
-  try {
-    return std::regex(pattern, std::regex::ECMAScript);
-  } catch (const std::regex_error& e) {
-    config_error(source, field, "holds an invalid regular expression '" + pattern + "': " + e.what());
-  }
+  throw_error(ErrorCategory::kConfig, source, "field '" + abbreviated(field) + "' " + detail);
 }
 
 bool ends_with_segment(std::string_view key, std::string_view name) {
@@ -46,9 +25,13 @@ bool ends_with_segment(std::string_view key, std::string_view name) {
 }
 
 // PEFT's pattern rule: the regex (.*\.)?(P)$ matched from the start of the key.
-bool pattern_matches(const std::string& pattern, std::string_view key) {
-  const std::regex re("(.*\\.)?(" + pattern + ")$");
-  return std::regex_match(key.begin(), key.end(), re);
+Pattern compile_key_pattern(const std::string& pattern, const std::string& source, const std::string& field) {
+  return Pattern::compile("(?:.*\\.)?(?:" + pattern + ")", source, field);
+}
+
+// PEFT's layer rule: re.match(r".*\.L\.(\d+)\.", key) per layers_pattern entry L.
+Pattern compile_layer_pattern(const std::string& layers_pattern, const std::string& source, const std::string& field) {
+  return Pattern::compile(".*\\.(?:" + layers_pattern + ")\\.(\\d+)\\.", source, field);
 }
 
 ModuleSelector parse_selector(const Json& value, const std::string& source, const std::string& field) {
@@ -60,7 +43,7 @@ ModuleSelector parse_selector(const Json& value, const std::string& source, cons
       sel.kind = ModuleSelector::Kind::kAllLinear;
       return sel;
     }
-    compile_regex(s, source, field);
+    sel.compiled = Pattern::compile(s, source, field);
     sel.kind = ModuleSelector::Kind::kRegex;
     sel.regex = s;
     return sel;
@@ -73,22 +56,21 @@ ModuleSelector parse_selector(const Json& value, const std::string& source, cons
   config_error(source, field, "must be a list of module names, a regex string or null, got " + value.dump());
 }
 
-std::optional<std::int64_t> layer_index(std::string_view module, const std::vector<std::string>& patterns) {
-  std::match_results<std::string_view::const_iterator> m;
-  auto try_pattern = [&](const std::string& re_text) -> std::optional<std::int64_t> {
-    const std::regex re(re_text);
-    // PEFT uses re.match (anchored at the start, not at the end).
-    if (!std::regex_search(module.begin(), module.end(), m, re, std::regex_constants::match_continuous)) return std::nullopt;
+std::optional<std::int64_t> layer_index(std::string_view module, const std::vector<Pattern>& matchers) {
+  // Without layers_pattern: the first numbered segment after any other segment.
+  static const Pattern any_layer = Pattern::compile(R"(.*\.[^.]*\.(\d+)\.)", "(built in)", "layers_pattern");
+  auto try_pattern = [&](const Pattern& p) -> std::optional<std::int64_t> {
+    const auto digits = p.prefix_capture(module);  // PEFT uses re.match: anchored at the start only
+    if (!digits) return std::nullopt;
     // A digit run too long for int64 is not a layer index PEFT could have written.
     std::int64_t index = 0;
-    const std::string digits = m[1].str();
-    const auto r = std::from_chars(digits.data(), digits.data() + digits.size(), index);
+    const auto r = std::from_chars(digits->data(), digits->data() + digits->size(), index);
     if (r.ec != std::errc()) return std::nullopt;
     return index;
   };
-  if (patterns.empty()) return try_pattern(R"(.*\.[^.]*\.(\d+)\.)");
-  for (const auto& p : patterns)
-    if (auto idx = try_pattern(".*\\." + p + "\\.(\\d+)\\.")) return idx;
+  if (matchers.empty()) return try_pattern(any_layer);
+  for (const auto& p : matchers)
+    if (auto idx = try_pattern(p)) return idx;
   return std::nullopt;
 }
 
@@ -105,10 +87,7 @@ bool ModuleSelector::matches(std::string_view module) const {
   switch (kind) {
     case Kind::kNone: return false;
     case Kind::kAllLinear: return true;
-    case Kind::kRegex: {
-      const std::regex re(regex);
-      return std::regex_match(module.begin(), module.end(), re);
-    }
+    case Kind::kRegex: return compiled && compiled->full_match(module);
     case Kind::kList:
       return std::any_of(names.begin(), names.end(), [&](const std::string& n) { return ends_with_segment(module, n); });
   }
@@ -123,7 +102,7 @@ bool AdapterConfig::targets(std::string_view module) const {
   const auto& names = target_modules.names;
   if (layers_to_transform && !layers_to_transform->empty() && target_modules.kind == ModuleSelector::Kind::kList &&
       std::find(names.begin(), names.end(), module) == names.end()) {
-    const auto idx = layer_index(module, layers_pattern);
+    const auto idx = layer_index(module, layer_matchers);
     if (!idx) return false;
     return std::find(layers_to_transform->begin(), layers_to_transform->end(), *idx) != layers_to_transform->end();
   }
@@ -131,14 +110,14 @@ bool AdapterConfig::targets(std::string_view module) const {
 }
 
 std::uint64_t AdapterConfig::rank_for(std::string_view module) const {
-  for (const auto& [pattern, rank] : rank_pattern)
-    if (pattern_matches(pattern, module)) return rank;
+  for (std::size_t i = 0; i < rank_pattern.size(); ++i)
+    if (rank_matchers[i].full_match(module)) return rank_pattern[i].second;
   return r;
 }
 
 double AdapterConfig::alpha_for(std::string_view module) const {
-  for (const auto& [pattern, alpha] : alpha_pattern)
-    if (pattern_matches(pattern, module)) return alpha;
+  for (std::size_t i = 0; i < alpha_pattern.size(); ++i)
+    if (alpha_matchers[i].full_match(module)) return alpha_pattern[i].second;
   return lora_alpha;
 }
 
@@ -203,13 +182,13 @@ AdapterConfig parse_adapter_config_fields(const Json& config, const std::string&
     if (it->is_string()) {
       // PEFT treats an empty string like no pattern (the default layer regex).
       if (!it->get_ref<const std::string&>().empty()) {
-        compile_regex(".*\\." + it->get<std::string>() + "\\.(\\d+)\\.", source, "layers_pattern");
+        c.layer_matchers.push_back(compile_layer_pattern(it->get<std::string>(), source, "layers_pattern"));
         c.layers_pattern.push_back(it->get<std::string>());
       }
     } else if (it->is_array()) {
       for (const auto& v : *it) {
         const std::string& p = json_string(v, source, "layers_pattern[]");
-        compile_regex(".*\\." + p + "\\.(\\d+)\\.", source, "layers_pattern[]");
+        c.layer_matchers.push_back(compile_layer_pattern(p, source, "layers_pattern[]"));
         c.layers_pattern.push_back(p);
       }
     } else {
@@ -219,7 +198,7 @@ AdapterConfig parse_adapter_config_fields(const Json& config, const std::string&
   if (auto it = config.find("rank_pattern"); it != config.end() && !it->is_null()) {
     if (!it->is_object()) config_error(source, "rank_pattern", "must be an object of pattern -> rank");
     for (const auto& [k, v] : it->items()) {
-      compile_regex("(.*\\.)?(" + k + ")$", source, "rank_pattern." + k);
+      c.rank_matchers.push_back(compile_key_pattern(k, source, "rank_pattern." + k));
       const std::uint64_t rank = json_uint(v, source, "rank_pattern." + k);
       if (rank == 0) config_error(source, "rank_pattern." + k, "must be at least 1");
       c.rank_pattern.emplace_back(k, rank);
@@ -228,7 +207,7 @@ AdapterConfig parse_adapter_config_fields(const Json& config, const std::string&
   if (auto it = config.find("alpha_pattern"); it != config.end() && !it->is_null()) {
     if (!it->is_object()) config_error(source, "alpha_pattern", "must be an object of pattern -> alpha");
     for (const auto& [k, v] : it->items()) {
-      compile_regex("(.*\\.)?(" + k + ")$", source, "alpha_pattern." + k);
+      c.alpha_matchers.push_back(compile_key_pattern(k, source, "alpha_pattern." + k));
       const double alpha = json_number(v, source, "alpha_pattern." + k);
       if (!std::isfinite(alpha)) config_error(source, "alpha_pattern." + k, "must be finite");
       c.alpha_pattern.emplace_back(k, alpha);
@@ -337,7 +316,7 @@ PeftAdapter PeftAdapter::open(const std::string& folder, std::string name) {
     }
     std::string module;
     for (std::size_t i = 0; i < role_at; ++i) module += (i ? "." : "") + parts[i];
-    // std::regex matches recursively in the subject's length: bound what reaches it.
+    // A sanity bound on names (real ones are < 200 bytes); matching itself is linear.
     if (module.size() > limits::kMaxModuleNameBytes)
       throw Error(ErrorCategory::kFormat, path, t.name.substr(0, 80) + "...", Error::kNoOffset,
                   "module name of " + std::to_string(module.size()) + " bytes exceeds the limit of " +

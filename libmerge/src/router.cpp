@@ -2,6 +2,7 @@
 
 #include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
+#include <pwmerge/formats/pattern.h>
 
 #include "gemm.h"
 #include "thread_pool.h"
@@ -11,7 +12,6 @@
 #include <cmath>
 #include <map>
 #include <numeric>
-#include <regex>
 
 namespace pwmerge {
 namespace {
@@ -189,12 +189,13 @@ Router Router::build(const ExpertBank& bank, const RouterOptions& options) {
   std::string error;
   if (!options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
   detail::use_single_threaded_blas();
-  std::regex pattern;
-  try {
-    pattern = std::regex(options.layers, std::regex::ECMAScript);
-  } catch (const std::regex_error& e) {
-    throw_error(ErrorCategory::kUsage, "", "--layers " + options.layers + " is not a valid regular expression: " + e.what());
-  }
+  Pattern pattern = [&] {
+    try {
+      return Pattern::compile(options.layers, "", "layers");
+    } catch (const Error& e) {
+      throw_error(ErrorCategory::kUsage, "", "layers = " + options.layers + ": " + e.detail());
+    }
+  }();
   std::map<std::string, const BankModule*> by_name;
   for (const auto& m : bank.modules()) by_name.emplace(m.module, &m);
 
@@ -208,7 +209,7 @@ Router Router::build(const ExpertBank& bank, const RouterOptions& options) {
     return router.stacks_.size() - 1;
   };
   for (const auto& m : bank.modules()) {
-    if (!std::regex_match(m.module, pattern)) continue;
+    if (!pattern.full_match(m.module)) continue;
     Layer layer{m.module, m.cols, scored_modules(m.module, options.projection)};
     std::vector<ScoredModule> scored;
     for (const auto& name : layer.modules) {

@@ -41,7 +41,7 @@ bool staging_left(const std::string& folder) {
 
 class Reliability : public ::testing::Test {
  protected:
-  void SetUp() override { ASSERT_EQ(run_cli("synth --experts 3 --seed 1 --calib 8 --out " + bank()), 0); }
+  void SetUp() override { ASSERT_EQ(run_cli("synth --experts 3 --seed 1 --calib 8 --contexts 2 --out " + bank()), 0); }
   std::string bank() const { return dir_ / "bank"; }
   std::string base() const { return bank() + "/base"; }
   std::string experts() const { return bank() + "/experts"; }
@@ -110,6 +110,29 @@ TEST_F(Reliability, NonFiniteMergesAreRefusedNamingTheModule) {
   EXPECT_NE(err.find("F16"), std::string::npos) << err;
   EXPECT_FALSE(fs::exists(out));
   EXPECT_FALSE(staging_left(dir_.path()));
+}
+
+TEST_F(Reliability, HostilePatternsRunInLinearTimeOrAreRefused) {
+  // `([a-z_0-9.]+)+Q` backtracked for more than 10 minutes per module name under std::regex
+  // (the test's timeout would catch a return of that); RE2 decides it in linear time.
+  const std::string cfg = experts() + "/expert-00/adapter_config.json";
+  Json config = read_json_file(cfg);
+  config["rank_pattern"] = {{"([a-z_0-9.]+)+Q", 4}};
+  config["alpha_pattern"] = {{"(" + std::string(3000, '(') + "x" + std::string(3000, ')') + ")", 4}};  // deep nesting: no stack overflow
+  write_file(cfg, config.dump(2));
+  std::string out, err;
+  EXPECT_EQ(run_cli("inspect --json " + experts() + "/expert-00", &out, &err), 0) << err;
+  EXPECT_EQ(parse_json_strict(out, "inspect")["r"], 8);
+  EXPECT_EQ(run_cli("route --experts-dir " + experts() + " --layers '([a-z_0-9.]+)+Q' --context " + bank() + "/contexts.safetensors", nullptr, &err), 2);
+  EXPECT_NE(err.find("matches no"), std::string::npos) << err;
+  // Backreferences and lookaround cannot be matched in linear time: refused, naming file and key.
+  config["rank_pattern"] = {{"(to_q)\\1", 4}};
+  write_file(cfg, config.dump(2));
+  EXPECT_EQ(run_cli("inspect " + experts() + "/expert-00", nullptr, &err), 1);
+  EXPECT_NE(err.find("expert-00/adapter_config.json"), std::string::npos) << err;
+  EXPECT_NE(err.find("rank_pattern."), std::string::npos) << err;
+  EXPECT_NE(err.find("backreferences"), std::string::npos) << err;
+  EXPECT_EQ(err.find('\n'), err.size() - 1) << "one line: " << err;
 }
 
 TEST_F(Reliability, ThreadsAreCapped) {

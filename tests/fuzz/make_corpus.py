@@ -136,10 +136,16 @@ def adapter_config_seeds(fixtures):
         "bad_not_object": b'["r", 8]',
         "bad_invalid_utf8": b'{"target_modules": ["q\xc0\xafproj"]}',
         "bad_deep_nesting": b'{"rank_pattern":' + b"[" * 70 + b"]" * 70 + b"}",
-        # Found by fuzzing: std::regex compiles recursively and overflowed the stack on these
-        # (SIGSEGV in the release build for the nested groups; under ASan for both).
-        "bad_crash_regex_nested_groups": json.dumps({"target_modules": "(" * 6000 + "a" + ")" * 6000}).encode(),
+        # Found by fuzzing: std::regex compiled recursively and overflowed the stack on these.
+        # RE2 (linear time, no recursion) takes the nested groups; the 40 KB pattern is over
+        # the size limit.
+        "valid_regex_nested_groups": json.dumps({"target_modules": "(" * 6000 + "a" + ")" * 6000}).encode(),
         "bad_crash_regex_many_quantifiers": json.dumps({"rank_pattern": {"a*" * 20000: 4}}).encode(),
+        # Backtracked for more than 10 minutes under std::regex; linear under RE2.
+        "valid_regex_catastrophic_backtracking": cfg(target_modules="([a-z_0-9.]+)+Q", rank_pattern={"([a-z_0-9.]+)+Q": 4}),
+        # What RE2 cannot express is refused, not run slowly.
+        "bad_regex_backreference": cfg(target_modules="(q)\\1_proj"),
+        "bad_regex_lookahead": cfg(rank_pattern={"(?=q)q_proj": 4}),
     })
     return seeds
 

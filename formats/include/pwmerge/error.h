@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <stdexcept>
 #include <string>
+#include <string_view>
 
 namespace pwmerge {
 
@@ -50,6 +51,10 @@ class Error : public std::runtime_error {
   std::uint64_t offset_;
   std::string detail_;
 };
+
+// A name or value taken from an input, cut to `max` bytes ("..." and the full length added) so
+// that a hostile 40 KB key still gives a one-line message.
+std::string abbreviated(std::string_view text, std::size_t max = 96);
 
 // Shorthands for the common shapes of an error.
 [[noreturn]] void throw_error(ErrorCategory category, const std::string& path,

@@ -16,12 +16,10 @@ inline constexpr std::size_t kMaxTensorRank = 8;
 inline constexpr std::uint64_t kMaxJsonFileBytes = 256ull << 20;
 // Nesting depth accepted in any JSON document.
 inline constexpr std::size_t kMaxJsonDepth = 64;
-// Regular expressions of adapter configs (target_modules, rank_pattern, ...). std::regex
-// compiles by recursion, per group level and per atom; these caps keep a hostile pattern from
-// overflowing the stack (a 60 KB pattern of nested groups crashed it; real ones are < 1 KB).
+// Regular expressions from adapter configs and flags are compiled by RE2 (linear-time
+// matching, no recursion); this bounds their size (real ones are < 1 KB).
 inline constexpr std::size_t kMaxRegexBytes = 16 << 10;
-inline constexpr std::size_t kMaxRegexNesting = 128;
-// Module names matched against those patterns (matching also recurses per character).
+// Module names (real ones are < 200 bytes).
 inline constexpr std::size_t kMaxModuleNameBytes = 4096;
 
 // Worker threads: more than a few per core only costs memory and start-up time (100000 asked

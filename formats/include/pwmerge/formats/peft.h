@@ -27,6 +27,7 @@
 #pragma once
 
 #include <pwmerge/formats/json.h>
+#include <pwmerge/formats/pattern.h>
 #include <pwmerge/formats/safetensors.h>
 
 #include <optional>
@@ -48,6 +49,7 @@ struct ModuleSelector {
   enum class Kind { kNone, kList, kRegex, kAllLinear } kind = Kind::kNone;
   std::vector<std::string> names;
   std::string regex;
+  std::optional<Pattern> compiled;  // `regex`, compiled once (RE2, linear time)
   bool matches(std::string_view module) const;
 };
 
@@ -66,6 +68,9 @@ struct AdapterConfig {
   std::vector<std::string> layers_pattern;
   std::vector<std::pair<std::string, std::uint64_t>> rank_pattern;  // file order
   std::vector<std::pair<std::string, double>> alpha_pattern;        // file order
+  // The patterns above compiled once, as PEFT applies them (same order): rank/alpha P as
+  // (.*\.)?(P) matched whole, layers_pattern L as re.match(.*\.L\.(\d+)\.).
+  std::vector<Pattern> rank_matchers, alpha_matchers, layer_matchers;
   std::vector<std::string> modules_to_save;
   std::string init_lora_weights = "true";
   std::string peft_type = "LORA";
