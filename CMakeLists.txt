@@ -11,6 +11,7 @@ option(PWMERGE_TESTS "pwmerge: build the test suite" ${PWMERGE_MASTER_PROJECT})
 option(PWMERGE_BENCH "pwmerge: build the benchmarks" ${PWMERGE_MASTER_PROJECT})
 option(PWMERGE_FUZZ "pwmerge: build libFuzzer targets (needs clang)" OFF)
 option(PWMERGE_WERROR "pwmerge: treat warnings as errors" OFF)
+option(PWMERGE_SANITIZE "pwmerge: build with AddressSanitizer and UndefinedBehaviorSanitizer (the test command's second build)" OFF)
 option(PWMERGE_NATIVE "pwmerge: optimise for this CPU (-march=native); outputs may then differ in the last bit between machines" OFF)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
@@ -38,6 +39,12 @@ find_package(LCM REQUIRED)
 find_package(RE2 REQUIRED)
 
 include(PwmergeWarnings)
+
+if(PWMERGE_SANITIZE)
+  # Every target of the build, so that no frame of pwmerge runs uninstrumented.
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 # Flags shared by pwmerge's own targets.
 add_library(pwmerge_flags INTERFACE)

@@ -4,11 +4,13 @@
 #include "router_args.h"
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/output.h>
 #include <pwmerge/lcm_url.h>
 #include <pwmerge/routing_service.h>
 
 #include <lcm/lcm-cpp.hpp>
 
+#include <filesystem>
 #include <memory>
 
 namespace pwmerge::cli {
@@ -17,6 +19,7 @@ namespace {
 struct ServeArgs {
   std::string url;
   std::string decision_url;  // empty: the same as url
+  bool force = false;        // replace an existing decision log
   ServiceChannels channels;
   std::uint64_t max_messages = 0;
   double idle_timeout_s = 0;
@@ -50,6 +53,21 @@ int serve(const BankArgs& bank_args, const RouterArgs& router_args, const ServeA
   if (args.idle_timeout_s < 0) throw UsageError("--idle-timeout must be >= 0 seconds");
   const RouterOptions options = router_options_from(router_args);
 
+  // A decision log is a new file: never an existing one unless --force, never an input.
+  if (out_url.provider == "file") {
+    std::error_code ec;
+    if (!args.force && std::filesystem::exists(std::filesystem::symlink_status(out_url.address, ec)))
+      throw UsageError("--decision-url: " + out_url.address + " exists; pass --force to replace it");
+    std::vector<std::string> inputs = bank_args.experts;
+    inputs.push_back(bank_args.experts_dir);
+    inputs.push_back(bank_args.base);
+    if (in_url.provider == "file") inputs.push_back(in_url.address);
+    try {
+      require_output_outside_inputs(out_url.address, inputs);
+    } catch (const Error& e) {
+      throw UsageError("--decision-url: " + std::string(e.what()));
+    }
+  }
   const BankInputs inputs = open_bank_inputs(bank_args);
   const Router router = Router::build(*inputs.bank, options);
   RoutingService service(router, expert_names(*inputs.bank));
@@ -101,6 +119,7 @@ Command add_serve(CLI::App& app) {
   cmd->add_option("--lcm-url", args->url, "Where contexts arrive: memq://, file:///LOG?mode=r[&speed=0] (replay) or tcpq://127.0.0.1:PORT")
       ->required();
   cmd->add_option("--decision-url", args->decision_url, "Where decisions go (default: --lcm-url); file:///LOG?mode=w writes a log");
+  cmd->add_flag("--force", args->force, "Replace an existing decision log (file:// --decision-url)");
   cmd->add_option("--context-channel", args->channels.context, "Channel of pwmerge_lcm.routing_context_t messages")->capture_default_str();
   cmd->add_option("--decision-channel", args->channels.decision, "Channel of pwmerge_lcm.routing_decision_t messages")->capture_default_str();
   cmd->add_option("--max-messages", args->max_messages, "Exit after answering N contexts (0 = no limit)")->capture_default_str();

@@ -13,11 +13,15 @@ Command add_verify(CLI::App& app) {
   auto base = std::make_shared<std::string>();
   auto merged = std::make_shared<std::string>();
   auto json = std::make_shared<bool>(false);
+  auto interface = std::make_shared<std::string>("auto");
   cmd->add_option("--base", *base, "The base checkpoint the output was merged from (a folder or a Hub id in the local Hugging Face cache)")->required();
   cmd->add_option("MERGED_DIR", *merged, "Output folder written by pwmerge")->required();
+  cmd->add_option("--interface", *interface,
+                  "Frozen action interface to check: auto (derived from the base, as static does), none, gr00t-n1.5 or a profile JSON file")
+      ->capture_default_str();
   cmd->add_flag("--json", *json, "Print JSON on stdout");
   return {cmd, [=] {
-            const VerifyReport report = verify_output(resolve_model_path(*base), *merged);
+            const VerifyReport report = verify_output(resolve_model_path(*base), *merged, *interface);
             if (*json) {
               Json out = {{"ok", report.ok()}, {"problems", report.problems}, {"files_checked", report.files_checked},
                           {"frozen_tensors_checked", report.frozen_tensors_checked},

@@ -64,11 +64,12 @@ InterfaceProfile parse_profile(const Json& document, const std::string& source) 
     const auto it = document.find(field);
     if (it == document.end()) continue;
     if (!it->is_array()) throw_error(ErrorCategory::kConfig, source, std::string("field '") + field + "' must be a list of strings");
-    auto& list = std::string_view(field) == "frozen_tensors" ? p.frozen_tensors : p.frozen_files;
+    const bool files = std::string_view(field) == "frozen_files";
+    auto& list = files ? p.frozen_files : p.frozen_tensors;
     for (const auto& v : *it) {
       const std::string& s = json_string(v, source, std::string(field) + "[]");
       if (s.empty()) throw_error(ErrorCategory::kConfig, source, std::string("field '") + field + "' holds an empty entry");
-      if (list.data() == p.frozen_files.data() && (s.front() == '/' || s.find("..") != std::string::npos))
+      if (files && (s.front() == '/' || s.find("..") != std::string::npos))
         throw_error(ErrorCategory::kConfig, source, "frozen file '" + s + "' must be a relative path inside the checkpoint");
       list.push_back(s);
     }

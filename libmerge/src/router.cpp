@@ -95,14 +95,13 @@ std::optional<Selection> Selection::parse(const std::string& text) {
 std::string Selection::name() const { return adaptive ? "adaptive" : "top=" + std::to_string(k); }
 
 bool RouterOptions::is_valid(std::size_t expert_count, std::string* error) const {
-  if (layers.empty()) {
-    *error = "--layers is empty: give a regular expression over module names";
+  auto fail = [&](const std::string& text) {
+    if (error) *error = text;
     return false;
-  }
-  if (!selection.adaptive && (selection.k == 0 || selection.k > expert_count)) {
-    *error = "--select " + selection.name() + " needs 1 <= k <= the number of experts (" + std::to_string(expert_count) + ")";
-    return false;
-  }
+  };
+  if (layers.empty()) return fail("--layers is empty: give a regular expression over module names");
+  if (!selection.adaptive && (selection.k == 0 || selection.k > expert_count))
+    return fail("--select " + selection.name() + " needs 1 <= k <= the number of experts (" + std::to_string(expert_count) + ")");
   return true;
 }
 

@@ -4,6 +4,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/formats/checkpoint.h>
 #include <pwmerge/formats/folder.h>
+#include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/mapped_file.h>
 #include <pwmerge/formats/peft.h>
 #include <pwmerge/formats/sha256.h>
@@ -44,9 +45,42 @@ void check_listed_files(const Json& listed, const std::string& folder, const std
   for (const auto& extra : present) report.problems.push_back(what + " file " + extra + " is not listed in the manifest");
 }
 
+// What a folder of regular files (which the manifest lists) may not hold: special files,
+// dangling or looping links and empty folders are all refused, never silently skipped.
+void check_irregular_entries(const std::string& folder, VerifyReport& report) {
+  std::error_code ec;
+  for (auto it = fs::recursive_directory_iterator(folder, ec); !ec && it != fs::recursive_directory_iterator(); it.increment(ec)) {
+    const fs::path& p = it->path();
+    const std::string rel = p.lexically_relative(folder).generic_string();
+    const auto status = fs::status(p, ec);
+    if (ec || !fs::exists(status)) {
+      report.problems.push_back("output entry " + rel + " is a dangling or looping symbolic link");
+      ec.clear();
+    } else if (fs::is_directory(status)) {
+      if (fs::is_empty(p, ec)) report.problems.push_back("output folder " + rel + " is empty and not listed in the manifest");
+    } else if (!fs::is_regular_file(status)) {
+      report.problems.push_back("output entry " + rel + " is not a regular file");
+    }
+  }
+  if (ec) report.problems.push_back("cannot walk " + folder + ": " + ec.message());
+}
+
+// The interface the base (and the output) call for, independently of the manifest: a forged
+// manifest cannot switch the checks off by recording the profile "none".
+InterfaceProfile expected_profile(const std::string& spec, const std::string& base_folder, const std::string& merged_folder) {
+  InterfaceProfile p = resolve_profile(spec, &base_folder, {});
+  std::error_code ec;
+  if (spec == "auto" && p.empty() && fs::exists(fs::path(merged_folder) / kGr00tMetadataPath, ec)) p = builtin_gr00t_n15_profile();
+  return p;
+}
+
+bool same_profile(const InterfaceProfile& a, const InterfaceProfile& b) {
+  return a.name == b.name && a.frozen_tensors == b.frozen_tensors && a.frozen_files == b.frozen_files;
+}
+
 }  // namespace
 
-VerifyReport verify_output(const std::string& base_folder, const std::string& merged_folder) {
+VerifyReport verify_output(const std::string& base_folder, const std::string& merged_folder, const std::string& interface_spec) {
   VerifyReport report;
   const fs::path manifest_path = fs::path(merged_folder) / kManifestName;
   std::error_code ec;
@@ -56,8 +90,16 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
     report.problems.push_back("no " + std::string(kManifestName) + " in " + merged_folder + "; it was not written by pwmerge");
     return report;
   }
-  const Json manifest = read_json_file(manifest_path.string());
+  const InterfaceProfile expected = expected_profile(interface_spec, base_folder, merged_folder);
+  Json manifest;
   try {
+    manifest = read_json_file(manifest_path.string());
+  } catch (const Error& e) {
+    report.problems.push_back(std::string(kManifestName) + " does not parse: " + e.what());
+    return report;
+  }
+  try {
+    check_irregular_entries(merged_folder, report);
     check_listed_files(manifest.at("outputs"), merged_folder, {std::string(kManifestName)}, "output", report);
     if (manifest.at("inputs").contains("base"))
       check_listed_files(manifest.at("inputs").at("base").at("files"), base_folder, {std::string(kManifestName)}, "base", report);
@@ -69,9 +111,13 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
       report.problems.push_back("the merge ran with the interface checks disabled (--allow-interface-changes)");
     if (!interface.at("verified").get<bool>())
       report.problems.push_back("the manifest records that the frozen interface was not preserved");
-    const InterfaceProfile profile = interface.at("profile").at("name").get<std::string>() == "none"
-                                         ? InterfaceProfile{}
-                                         : parse_profile(interface.at("profile"), manifest_path.string());
+    const InterfaceProfile recorded = interface.at("profile").at("name").get<std::string>() == "none"
+                                          ? InterfaceProfile{}
+                                          : parse_profile(interface.at("profile"), manifest_path.string());
+    if (!same_profile(recorded, expected))
+      report.problems.push_back("the manifest records the interface profile '" + recorded.name + "' but the base calls for '" + expected.name +
+                                "' (verify --interface names another)");
+    const InterfaceProfile& profile = expected;  // checked as the base calls for, whatever the manifest says
     if (!profile.empty()) {
       const Checkpoint base = Checkpoint::open(base_folder);
       const bool checkpoint_output = manifest.at("format").get<std::string>() == "checkpoint";
@@ -96,7 +142,7 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
       }
       // Frozen files as the manifest records them: the experts' shared file, or the base's.
       std::set<std::string> recorded;
-      for (const auto& f : interface.at("frozen_files")) {
+      for (const auto& f : interface.value("frozen_files", Json::array())) {
         const std::string file = f.at("name").get<std::string>();
         const std::string source = f.value("source", std::string("base"));
         const fs::path o = fs::path(merged_folder) / file;

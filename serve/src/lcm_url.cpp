@@ -1,6 +1,9 @@
 #include <pwmerge/lcm_url.h>
 
+#include <algorithm>
 #include <charconv>
+#include <initializer_list>
+#include <map>
 #include <string_view>
 
 namespace pwmerge {
@@ -12,17 +15,29 @@ bool fail(std::string* error, const std::string& url, const std::string& why) {
   return false;
 }
 
-// The value of `key` in a "k=v&k=v" query, or "" when absent.
-std::string query_value(std::string_view query, std::string_view key) {
+// The query's "k=v&k=v" items, refusing a key given twice (pwmerge would read one, LCM another)
+// and any key not in `allowed` (LCM ignores what it does not know, silently).
+bool parse_query(std::string_view query, std::initializer_list<std::string_view> allowed, std::map<std::string, std::string>* items,
+                 const std::string& url, std::string* error) {
   while (!query.empty()) {
     const auto amp = query.find('&');
     const std::string_view item = query.substr(0, amp);
     const auto eq = item.find('=');
-    if (item.substr(0, eq) == key) return std::string(eq == std::string_view::npos ? std::string_view() : item.substr(eq + 1));
+    const std::string key(item.substr(0, eq));
+    const std::string value(eq == std::string_view::npos ? std::string_view() : item.substr(eq + 1));
+    if (std::find(allowed.begin(), allowed.end(), key) == allowed.end()) return fail(error, url, "has an unknown option \"" + key + "\"");
+    if (!items->emplace(key, value).second) return fail(error, url, "gives the option \"" + key + "\" twice");
     if (amp == std::string_view::npos) break;
     query.remove_prefix(amp + 1);
   }
-  return "";
+  return true;
+}
+
+bool is_number(const std::string& text, bool integer) {
+  if (text.empty()) return false;
+  double value = 0;
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), value);
+  return ec == std::errc() && end == text.data() + text.size() && value >= 0 && (!integer || text.find_first_not_of("0123456789") == std::string::npos);
 }
 
 }  // namespace
@@ -39,11 +54,23 @@ bool LcmUrl::parse(const std::string& url, LcmUrl* out, std::string* error) {
   parsed.address = std::string(rest.substr(0, q));
   const std::string_view query = q == std::string_view::npos ? std::string_view() : rest.substr(q + 1);
 
+  if (parsed.provider != "memq" && parsed.provider != "file" && parsed.provider != "tcpq")
+    return fail(error, url, "uses provider \"" + parsed.provider + "\", which is not allowed");
+  std::map<std::string, std::string> options;
+  if (parsed.provider == "file") {
+    // LCM 1.3.1's file provider reads mode, speed and start_timestamp.
+    if (!parse_query(query, {"mode", "speed", "start_timestamp"}, &options, url, error)) return false;
+    if (options.count("speed") && !is_number(options["speed"], false)) return fail(error, url, "has speed=" + options["speed"] + "; expected a number >= 0");
+    if (options.count("start_timestamp") && !is_number(options["start_timestamp"], true))
+      return fail(error, url, "has start_timestamp=" + options["start_timestamp"] + "; expected microseconds");
+  } else if (q != std::string_view::npos) {
+    return fail(error, url, "has options; " + parsed.provider + " takes none");
+  }
   if (parsed.provider == "memq") {
     if (!parsed.address.empty()) return fail(error, url, "has an address; memq takes none");
   } else if (parsed.provider == "file") {
     if (parsed.address.empty()) return fail(error, url, "names no log file");
-    const std::string mode = query_value(query, "mode");
+    const std::string mode = options.count("mode") ? options["mode"] : "";
     if (mode.empty() || mode == "r") parsed.file_mode = 'r';
     else if (mode == "w") parsed.file_mode = 'w';
     else return fail(error, url, "has mode=" + mode + "; a log is read (r) or written (w)");

@@ -21,14 +21,12 @@ std::string literal_channel_pattern(const std::string& channel) {
 }  // namespace
 
 bool ServiceChannels::is_valid(std::string* error) const {
-  if (context.empty() || decision.empty()) {
-    *error = "the context and decision channels must be named";
+  auto fail = [&](const std::string& text) {
+    if (error) *error = text;
     return false;
-  }
-  if (context == decision) {
-    *error = "the context and decision channels are both " + context + "; the service would read its own decisions";
-    return false;
-  }
+  };
+  if (context.empty() || decision.empty()) return fail("the context and decision channels must be named");
+  if (context == decision) return fail("the context and decision channels are both " + context + "; the service would read its own decisions");
   return true;
 }
 

@@ -17,6 +17,7 @@
 #include <fstream>
 #include <map>
 #include <memory>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <thread>
 #include <unistd.h>
@@ -133,6 +134,55 @@ TEST_F(Reliability, HostilePatternsRunInLinearTimeOrAreRefused) {
   EXPECT_NE(err.find("rank_pattern."), std::string::npos) << err;
   EXPECT_NE(err.find("backreferences"), std::string::npos) << err;
   EXPECT_EQ(err.find('\n'), err.size() - 1) << "one line: " << err;
+}
+
+// verify derives the interface from the base, so a manifest edited to say "none" (with the
+// hashes of the tampered file updated) cannot hide a changed frozen tensor.
+TEST_F(Reliability, VerifyCannotBeForgedAndRefusesIrregularEntries) {
+  const std::string out = dir_ / "merged";
+  ASSERT_EQ(run_cli("static --base " + base() + " --experts-dir " + experts() + " --out " + out), 0);
+  const std::string shard = out + "/model-00003-of-00003.safetensors";
+  {
+    const SafetensorsFile file = SafetensorsFile::open(shard);
+    const TensorInfo* t = nullptr;
+    for (const auto& x : file.tensors())
+      if (x.name.rfind("action_head.action_decoder.", 0) == 0) t = &x;
+    ASSERT_NE(t, nullptr);
+    const auto at = static_cast<std::streamoff>(file.data_start() + t->begin);
+    fs::permissions(shard, fs::perms::owner_write, fs::perm_options::add);
+    std::fstream f(shard, std::ios::in | std::ios::out | std::ios::binary);
+    f.seekg(at);
+    char byte = 0;
+    f.read(&byte, 1);
+    byte ^= 1;
+    f.seekp(at);
+    f.write(&byte, 1);
+  }
+  Json manifest = read_json_file(out + "/pwmerge.json");
+  for (auto& f : manifest["outputs"])
+    if (f["path"] == "model-00003-of-00003.safetensors") f["sha256"] = sha256_file(shard);
+  manifest["interface"] = {{"profile", {{"name", "none"}, {"frozen_tensors", Json::array()}, {"frozen_files", Json::array()}}},
+                           {"checks", "enforced"}, {"verified", true}};
+  write_file(out + "/pwmerge.json", manifest.dump(2));
+  std::string text, err;
+  EXPECT_EQ(run_cli("verify --base " + base() + " " + out, &text, &err), 3);
+  EXPECT_NE(err.find("records the interface profile 'none' but the base calls for 'gr00t-n1.5'"), std::string::npos) << err;
+  EXPECT_NE(err.find("frozen tensor action_head.action_decoder."), std::string::npos) << err;
+  // A manifest that does not parse: a verify finding (exit 3), not an error.
+  write_file(out + "/pwmerge.json", std::string("{\"outputs\": ["));
+  EXPECT_EQ(run_cli("verify --base " + base() + " " + out, nullptr, &err), 3) << err;
+  EXPECT_NE(err.find("does not parse"), std::string::npos) << err;
+  // Special files, dangling links and empty folders beside the listed files.
+  const std::string clean = dir_ / "clean";
+  ASSERT_EQ(run_cli("static --base " + base() + " --experts-dir " + experts() + " --out " + clean), 0);
+  ASSERT_EQ(run_cli("verify --base " + base() + " " + clean), 0);
+  fs::create_directory(clean + "/empty");
+  fs::create_symlink("nowhere", clean + "/dangling");
+  ASSERT_EQ(::mkfifo((clean + "/fifo").c_str(), 0600), 0);
+  EXPECT_EQ(run_cli("verify --base " + base() + " " + clean, nullptr, &err), 3);
+  EXPECT_NE(err.find("empty is empty"), std::string::npos) << err;
+  EXPECT_NE(err.find("dangling is a dangling"), std::string::npos) << err;
+  EXPECT_NE(err.find("fifo is not a regular file"), std::string::npos) << err;
 }
 
 TEST_F(Reliability, ThreadsAreCapped) {

@@ -19,6 +19,7 @@ TEST(LcmUrl, AcceptsTheThreeLocalProviders) {
   EXPECT_TRUE(url.readable() && !url.writable() && url.replay());
   ASSERT_TRUE(LcmUrl::parse("file:///tmp/in.log", &url, &error)) << error;  // LCM's default mode: read
   EXPECT_TRUE(url.replay());
+  ASSERT_TRUE(LcmUrl::parse("file:///tmp/in.log?mode=r&speed=0.5&start_timestamp=1700000000000000", &url, &error)) << error;
   ASSERT_TRUE(LcmUrl::parse("file:///tmp/out.log?mode=w", &url, &error)) << error;
   EXPECT_TRUE(!url.readable() && url.writable() && !url.replay());
 
@@ -39,7 +40,11 @@ TEST(LcmUrl, RefusesEverythingElseNamingTheRule) {
                         Case{"tcpq://", "only allowed to 127.0.0.1"}, Case{"tcpq://192.168.1.5:7700", "only allowed to 127.0.0.1"},
                         Case{"tcpq://127.0.0.1.evil.com:7700", "only allowed to 127.0.0.1"}, Case{"tcpq://127.0.0.1:0", "port"},
                         Case{"tcpq://127.0.0.1:70000", "port"}, Case{"tcpq://127.0.0.1:", "port"}, Case{"tcpq://127.0.0.1:77x", "port"},
-                        Case{"mpudpm://", "not allowed"}}) {
+                        Case{"mpudpm://", "not allowed"},
+                        // pwmerge would read the first mode, LCM the last: the log would be truncated.
+                        Case{"file:///a?mode=r&mode=w", "\"mode\" twice"}, Case{"file:///a?mode=r&sped=0", "unknown option \"sped\""},
+                        Case{"file:///a?speed=fast", "speed=fast"}, Case{"file:///a?start_timestamp=-1", "start_timestamp=-1"},
+                        Case{"memq://?x=1", "memq takes none"}, Case{"tcpq://127.0.0.1:7700?x=1", "tcpq takes none"}}) {
     LcmUrl url;
     std::string error;
     EXPECT_FALSE(LcmUrl::parse(c.url, &url, &error)) << c.url;

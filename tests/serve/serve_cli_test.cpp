@@ -39,7 +39,14 @@ TEST(ServeCli, RefusesUrlsThatCouldReachTheNetworkOrAreNotExplicit) {
                                          {"--lcm-url 'file:///tmp/x.log?mode=r'", "--decision-url file:///OUT.log?mode=w"},
                                          {"--lcm-url 'file:///tmp/x.log?mode=w'", "opened for writing"},
                                          {"--lcm-url memq:// --context-channel A --decision-channel A", "own decisions"},
-                                         {"--lcm-url memq:// --select top0", "--select top0"}}) {
+                                         {"--lcm-url memq:// --select top0", "--select top0"},
+                                         // pwmerge read the first mode, LCM the last: the input log was truncated.
+                                         {"--lcm-url 'file:///tmp/x.log?mode=r&mode=w'", "\"mode\" twice"},
+                                         // A decision log never replaces a file unless --force, and never an input.
+                                         {"--lcm-url memq:// --decision-url 'file://" + tiny.folders[0] + "/adapter_config.json?mode=w'",
+                                          "exists; pass --force"},
+                                         {"--lcm-url memq:// --force --decision-url 'file://" + tiny.folders[0] + "/adapter_config.json?mode=w'",
+                                          "lies inside the input"}}) {
     std::string err;
     EXPECT_EQ(run_cli("serve " + experts + " " + c.flags, nullptr, &err), 2) << c.flags << "\n" << err;
     EXPECT_NE(err.find("usage error"), std::string::npos) << c.flags << "\n" << err;
@@ -106,7 +113,8 @@ TEST(ServeCli, ReplayedLogGetsTheRoutersDecisions) {
   const std::vector<std::pair<std::string, RouterOptions>> configs = {{"", RouterOptions{}}, {" --select top2 --proj kv --score raw", top2}};
   for (const auto& [flags, options] : configs) {
     SCOPED_TRACE(flags);
-    ASSERT_EQ(run_cli("serve --experts-dir " + dir / "bank/experts" + flags + " '--lcm-url=file://" + in_log +
+    // Each configuration replaces the previous decision log (--force: it exists).
+    ASSERT_EQ(run_cli("serve --force --experts-dir " + dir / "bank/experts" + flags + " '--lcm-url=file://" + in_log +
                           "?mode=r&speed=0' '--decision-url=file://" + out_log + "?mode=w'",
                       &out, &err),
               0)
@@ -168,7 +176,7 @@ TEST(ServeCli, ReplayedLogGetsTheRoutersDecisions) {
   }
 
   // --max-messages stops before the end of the log.
-  ASSERT_EQ(run_cli("serve --experts-dir " + dir / "bank/experts" + " --max-messages 4 '--lcm-url=file://" + in_log +
+  ASSERT_EQ(run_cli("serve --force --experts-dir " + dir / "bank/experts" + " --max-messages 4 '--lcm-url=file://" + in_log +
                         "?mode=r&speed=0' '--decision-url=file://" + out_log + "?mode=w'",
                     &out, &err),
             0)

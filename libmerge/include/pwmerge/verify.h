@@ -1,8 +1,11 @@
 // pwmerge/verify.h — re-checks a merged output against its manifest and its base.
 //
 // Checks, each adding a problem line when it fails:
-//  * pwmerge.json exists and parses; every output file it lists exists with the recorded
-//    size and sha256, and no unlisted file sits beside them;
+//  * pwmerge.json exists and parses (a manifest that does not parse is a problem, not an
+//    error); every output file it lists exists with the recorded size and sha256, no unlisted
+//    file sits beside them, and the output holds no special file, dangling link or empty folder;
+//  * the interface profile the manifest records is the one the base calls for (derived
+//    independently, see verify_output), and the checks below use the derived one;
 //  * the base given is the base the output was made from (sha256 of every base file);
 //  * the manifest says the frozen interface was enforced and verified;
 //  * every frozen tensor of the base is bit-identical in a checkpoint output (dtype, shape,
@@ -27,6 +30,9 @@ struct VerifyReport {
   bool ok() const { return problems.empty(); }
 };
 
-VerifyReport verify_output(const std::string& base_folder, const std::string& merged_folder);
+// `interface_spec` (auto | none | gr00t-n1.5 | FILE) names the interface to check; auto derives
+// it from the base (and the output's experiment_cfg/metadata.json) as static does, never only
+// from the manifest.
+VerifyReport verify_output(const std::string& base_folder, const std::string& merged_folder, const std::string& interface_spec = "auto");
 
 }  // namespace pwmerge

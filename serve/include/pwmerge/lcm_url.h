@@ -4,15 +4,15 @@
 // network segment; a routing service must never do that by accident. So only explicit URLs of
 // three providers are accepted:
 //   memq://                        in-process queue (tests, embedding)
-//   file:///path?mode=r|w[&...]   an LCM log: read (the default mode) replays it, w writes one;
-//                                  other parameters (e.g. speed=0: replay without delays) pass
-//                                  through to LCM
+//   file:///path?mode=r|w[&speed=S][&start_timestamp=US]   an LCM log: read (the default
+//                                  mode) replays it, w writes one; speed=0 replays without delays
 //   tcpq://127.0.0.1[:PORT]        a tcpq hub on this host (localhost also accepted)
 //
 // Contract
 //  * parse() refuses (false plus a message naming the URL and the rule) an empty URL, one with
-//    no "provider://", any other provider (udpm included), a file URL with no path or a mode
-//    other than r / w, memq with an address, tcpq to any host but 127.0.0.1 / localhost or with
+//    no "provider://", any other provider (udpm included), a file URL with no path, a mode
+//    other than r / w, an option given twice (pwmerge and LCM would read different ones) or
+//    one LCM's file provider does not know, options on memq or tcpq, memq with an address, tcpq to any host but 127.0.0.1 / localhost or with
 //    a port that is not 1..65535.
 //  * Nothing here opens a connection.
 #pragma once

@@ -48,6 +48,11 @@ struct EpisodeContext {
 class ContextFile {
  public:
   static ContextFile open(const std::string& path);
+  // Move-only: the layer entries point into the file's own tensor list (a move keeps it).
+  ContextFile(ContextFile&&) = default;
+  ContextFile& operator=(ContextFile&&) = default;
+  ContextFile(const ContextFile&) = delete;
+  ContextFile& operator=(const ContextFile&) = delete;
 
   const std::string& path() const { return file_.path(); }
   bool batched() const { return batched_; }
