@@ -44,7 +44,7 @@ void MappedFile::read_into(std::size_t offset, std::span<std::byte> out) const {
   while (done < out.size()) {
     const ssize_t n = ::pread(fd_, out.data() + done, out.size() - done, static_cast<off_t>(offset + done));
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) throw_error(ErrorCategory::kIo, path_, "read at byte " + std::to_string(offset + done) + " failed: " + (n < 0 ? errno_text() : "file shrank"));
+    if (n <= 0) throw_error(ErrorCategory::kIo, path_, "read at byte " + std::to_string(offset + done) + " failed: " + (n < 0 ? errno_text() : "the file shrank; it changed during the run"));
     done += static_cast<std::size_t>(n);
   }
 }

@@ -1,5 +1,6 @@
 #include <pwmerge/formats/safetensors_writer.h>
 
+#include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 #include <pwmerge/formats/json.h>
 #include <pwmerge/formats/limits.h>
@@ -76,6 +77,19 @@ void SafetensorsWriter::write_tensor(const std::string& name, std::span<const st
   const TensorPlan& plan = expect(name);
   PWM_ASSERT(bytes.size() == plan.byte_size());
   file_.write(bytes);
+}
+
+void SafetensorsWriter::copy_tensor(const std::string& name, const SafetensorsFile& source, const TensorInfo& tensor) {
+  const TensorPlan& plan = expect(name);
+  PWM_ASSERT(tensor.byte_size() == plan.byte_size());
+  constexpr std::uint64_t kChunk = 4 << 20;
+  std::vector<std::byte> chunk(static_cast<std::size_t>(std::min(kChunk, tensor.byte_size())));
+  for (std::uint64_t at = 0; at < tensor.byte_size(); at += chunk.size()) {
+    throw_if_cancelled();
+    const auto n = static_cast<std::size_t>(std::min<std::uint64_t>(chunk.size(), tensor.byte_size() - at));
+    source.read_into(tensor, std::span<std::byte>(chunk.data(), n), at);
+    file_.write(std::span<const std::byte>(chunk.data(), n));
+  }
 }
 
 void SafetensorsWriter::finish() {

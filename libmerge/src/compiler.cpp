@@ -25,6 +25,8 @@
 #include <set>
 #include <unordered_map>
 
+#include <sys/stat.h>
+
 namespace pwmerge {
 namespace fs = std::filesystem;
 namespace {
@@ -185,6 +187,7 @@ class Compilation {
   }
 
   CompileReport run() {
+    const std::vector<InputState> inputs_at_start = input_states();
     StagedDirectory stage(options_.out_dir, options_.force);
     report_.out_dir = options_.out_dir;
     report_.format = options_.format;
@@ -214,6 +217,12 @@ class Compilation {
       const Json interface = prove_interface(v);
       report_.outputs.push_back(write_manifest(stage, v, inputs, interface));
     }
+    // The manifest's digests were taken from the files as they are now; had one been replaced
+    // or rewritten since the run began, the output would hold other bytes than it claims.
+    const std::vector<InputState> inputs_at_end = input_states();
+    for (std::size_t i = 0; i < inputs_at_start.size(); ++i)
+      if (!(inputs_at_end[i] == inputs_at_start[i]))
+        throw_error(ErrorCategory::kIo, inputs_at_start[i].path, "changed during the merge (replaced, resized or rewritten); nothing was written, run again");
     stage.commit();
     for (auto& out : report_.outputs)
       out.out_dir = out.out_dir.empty() ? options_.out_dir : (fs::path(options_.out_dir) / out.out_dir).lexically_normal().string();
@@ -340,8 +349,7 @@ class Compilation {
           report_.modules.push_back(std::move(result.report));
           tick();
         } else {
-          for (auto& w : writers) w->write_tensor(t.name, shard.data(t));
-          shard.release(t);
+          for (auto& w : writers) w->copy_tensor(t.name, shard, t);
           report_.copied_tensors += 1;
         }
       }
@@ -516,6 +524,43 @@ class Compilation {
     proof["verified"] = problems.empty();
     if (!problems.empty()) proof["problems"] = problems;
     return proof;
+  }
+
+  // Identity and version of an input file: device, inode, size and modification time.
+  struct InputState {
+    std::string path;
+    std::uint64_t device = 0, inode = 0, size = 0;
+    std::int64_t mtime_ns = 0;
+    bool exists = false;
+    bool operator==(const InputState& o) const {
+      return exists == o.exists && device == o.device && inode == o.inode && size == o.size && mtime_ns == o.mtime_ns;
+    }
+  };
+  std::vector<InputState> input_states() const {
+    std::vector<std::string> paths;
+    if (request_.base)
+      for (const auto& rel : regular_files_below(request_.base->folder())) paths.push_back((fs::path(request_.base->folder()) / rel).string());
+    for (const auto& e : request_.bank->experts()) {
+      paths.push_back((fs::path(e.folder()) / kAdapterConfigName).string());
+      paths.push_back(e.weights().path());
+      for (const auto& f : frozen_files_)
+        if (f.source == FrozenFileSource::kExperts) paths.push_back((fs::path(e.folder()) / f.file).string());
+    }
+    std::vector<InputState> out;
+    for (auto& p : paths) {
+      InputState st;
+      st.path = std::move(p);
+      struct stat s {};
+      if (::stat(st.path.c_str(), &s) == 0) {
+        st.exists = true;
+        st.device = static_cast<std::uint64_t>(s.st_dev);
+        st.inode = static_cast<std::uint64_t>(s.st_ino);
+        st.size = static_cast<std::uint64_t>(s.st_size);
+        st.mtime_ns = static_cast<std::int64_t>(s.st_mtim.tv_sec) * 1'000'000'000 + s.st_mtim.tv_nsec;
+      }
+      out.push_back(std::move(st));
+    }
+    return out;
   }
 
   struct HashedInputs {

@@ -253,5 +253,49 @@ TEST_F(Reliability, SigtermStopsALongRunWithinSecondsAndLeavesNothing) {
   EXPECT_FALSE(staging_left(dir_.path()));
 }
 
+// A base shard truncated, or replaced by rename, while a long sweep runs: a clear error naming
+// the change (never SIGBUS from a mapping, never a manifest hashing other bytes than were read),
+// nothing at the destination.
+TEST_F(Reliability, AnInputChangedDuringTheRunIsAnErrorNotAWrongManifest) {
+  for (const std::string change : {"truncate", "replace"}) {
+    SCOPED_TRACE(change);
+    const std::string base_copy = dir_ / ("base-" + change);
+    fs::copy(base(), base_copy, fs::copy_options::recursive);
+    const std::string shard = base_copy + "/model-00003-of-00003.safetensors";
+    const std::string out = dir_ / ("sweep-" + change);
+    const std::string err_file = dir_ / ("err-" + change);
+    const std::string cmd = std::string(PWMERGE_CLI_PATH) + " static --threads 2 --base " + base_copy + " --experts-dir " + experts() +
+                            " --lambda 0.01:1.0:0.01 --out " + out + " 2>" + err_file;
+    const pid_t child = ::fork();
+    ASSERT_GE(child, 0);
+    if (child == 0) {
+      ::execl("/bin/sh", "sh", "-c", ("exec " + cmd).c_str(), static_cast<char*>(nullptr));
+      ::_exit(127);
+    }
+    const auto start = std::chrono::steady_clock::now();
+    while (!staging_left(dir_.path()) && std::chrono::steady_clock::now() - start < std::chrono::seconds(20))
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    if (change == "truncate") {
+      fs::resize_file(shard, fs::file_size(shard) / 2);
+    } else {
+      fs::copy_file(shard, shard + ".new");
+      fs::rename(shard + ".new", shard);  // same bytes, another file: the run must still notice
+    }
+    int status = 0;
+    ASSERT_EQ(::waitpid(child, &status, 0), child);
+    ASSERT_TRUE(WIFEXITED(status)) << "killed by a signal";
+    if (WEXITSTATUS(status) == 0) {
+      GTEST_SKIP() << "the sweep finished before the change";
+    }
+    const auto bytes = read_file(err_file);
+    const std::string err(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+    EXPECT_EQ(WEXITSTATUS(status), 1) << err;
+    EXPECT_NE(err.find("changed during"), std::string::npos) << err;
+    EXPECT_FALSE(fs::exists(out));
+    EXPECT_FALSE(staging_left(dir_.path()));
+  }
+}
+
 }  // namespace
 }  // namespace pwmerge::test

@@ -42,6 +42,10 @@ class SafetensorsWriter {
 
   // Next tensor in file order.
   void write_tensor(const std::string& name, std::span<const std::byte> bytes);
+  // Next tensor in file order, copied from `source` (same byte size) with pread in bounded
+  // chunks, never through its mapping: a source truncated meanwhile is a kIo error naming it,
+  // not a SIGBUS, and an interrupt is seen between chunks.
+  void copy_tensor(const std::string& name, const SafetensorsFile& source, const TensorInfo& tensor);
   void finish();
   // SHA-256 of the written file, after finish().
   const std::string& sha256() const { return file_.sha256(); }
