@@ -11,6 +11,7 @@
 #include <vector>
 #include <fcntl.h>
 #include <stdlib.h>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -194,6 +195,21 @@ void require_output_outside_inputs(const std::string& output, const std::vector<
   }
 }
 
+namespace {
+// Removes the stages of earlier runs to this destination whose lock is free (their run is gone).
+void remove_stale_stages(const fs::path& parent, const std::string& prefix) {
+  std::error_code ec;
+  for (const auto& entry : fs::directory_iterator(parent, ec)) {
+    const std::string name = entry.path().filename().string();
+    if (name.rfind(prefix, 0) != 0 || !entry.is_directory(ec) || entry.is_symlink(ec)) continue;
+    const detail::UniqueFd fd(::open(entry.path().c_str(), O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC));
+    if (fd.fd < 0 || ::flock(fd.fd, LOCK_EX | LOCK_NB) != 0) continue;  // live: its run holds the lock
+    std::error_code rm;
+    fs::remove_all(entry.path(), rm);
+  }
+}
+}  // namespace
+
 StagedDirectory::StagedDirectory(std::string destination, bool overwrite)
     : destination_(std::move(destination)), overwrite_(overwrite) {
   while (destination_.size() > 1 && destination_.back() == '/') destination_.pop_back();
@@ -205,10 +221,25 @@ StagedDirectory::StagedDirectory(std::string destination, bool overwrite)
   if (parent.empty()) parent = ".";
   if (!fs::is_directory(parent, ec))
     throw_error(ErrorCategory::kIo, destination_, "parent folder " + parent.string() + " does not exist");
-  std::string pattern = (parent / ("." + dest.filename().string() + ".pwmerge-tmp-XXXXXX")).string();
+  const std::string prefix = "." + dest.filename().string() + ".pwmerge-";
+  remove_stale_stages(parent, prefix + "tmp-");
+  // Created under a name no cleaner looks at, locked, then renamed: a stage is never visible
+  // unlocked while its run lives.
+  std::string pattern = (parent / (prefix + "new-XXXXXX")).string();
   if (::mkdtemp(pattern.data()) == nullptr)
     throw_error(ErrorCategory::kIo, destination_, "cannot create a staging folder beside it: " + errno_text());
-  staging_ = pattern;
+  lock_fd_ = ::open(pattern.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (lock_fd_ < 0 || ::flock(lock_fd_, LOCK_EX | LOCK_NB) != 0) {
+    const std::string reason = errno_text();
+    ::rmdir(pattern.c_str());
+    throw_error(ErrorCategory::kIo, pattern, "cannot lock the staging folder: " + reason);
+  }
+  staging_ = (parent / (prefix + "tmp-" + pattern.substr(pattern.size() - 6))).string();
+  if (::rename(pattern.c_str(), staging_.c_str()) != 0) {
+    const std::string reason = errno_text();
+    ::rmdir(pattern.c_str());
+    throw_error(ErrorCategory::kIo, staging_, "cannot name the staging folder: " + reason);
+  }
   // mkdtemp creates the folder 0700; the output must get the permissions of any new folder.
   const mode_t mask = ::umask(0);
   ::umask(mask);
@@ -241,6 +272,7 @@ StagedDirectory::~StagedDirectory() {
     std::error_code ec;
     fs::remove_all(staging_, ec);
   }
+  if (lock_fd_ >= 0) ::close(lock_fd_);
 }
 
 std::string StagedDirectory::path_for(const std::string& relative) {

@@ -65,7 +65,11 @@ std::vector<ExpertSource> list_expert_folders(const std::string& folder) {
   if (!fs::is_directory(folder, ec)) throw_error(ErrorCategory::kIo, folder, "is not a folder of experts");
   std::vector<ExpertSource> out;
   for (const auto& entry : fs::directory_iterator(folder, fs::directory_options::follow_directory_symlink)) {
-    if (!fs::is_directory(entry.path(), ec)) continue;  // follows symlinks; loose files are not experts
+    const auto status = fs::status(entry.path(), ec);  // follows symlinks
+    if (ec || !fs::exists(status))
+      throw_error(ErrorCategory::kUsage, entry.path().string(),
+                  "is a dangling or looping symbolic link in --experts-dir; fix or remove it (an expert would be lost)");
+    if (!fs::is_directory(status)) continue;  // loose files are not experts
     if (!fs::exists(entry.path() / kAdapterConfigName, ec))
       throw_error(ErrorCategory::kUsage, entry.path().string(),
                   "is a subfolder of --experts-dir without " + std::string(kAdapterConfigName) +

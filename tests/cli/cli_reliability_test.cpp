@@ -17,6 +17,8 @@
 #include <fstream>
 #include <map>
 #include <memory>
+#include <fcntl.h>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <thread>
@@ -183,6 +185,32 @@ TEST_F(Reliability, VerifyCannotBeForgedAndRefusesIrregularEntries) {
   EXPECT_NE(err.find("empty is empty"), std::string::npos) << err;
   EXPECT_NE(err.find("dangling is a dangling"), std::string::npos) << err;
   EXPECT_NE(err.find("fifo is not a regular file"), std::string::npos) << err;
+}
+
+TEST_F(Reliability, ADanglingExpertLinkIsRefusedAndStaleStagesAreCleaned) {
+  fs::create_directory_symlink(dir_ / "no-such-expert", experts() + "/expert-09");
+  std::string err;
+  EXPECT_EQ(run_cli("static --base " + base() + " --experts-dir " + experts() + " --out " + (dir_ / "out"), nullptr, &err), 2);
+  EXPECT_NE(err.find("expert-09"), std::string::npos) << err;
+  EXPECT_NE(err.find("dangling or looping"), std::string::npos) << err;
+  fs::remove(experts() + "/expert-09");
+  fs::create_directory_symlink(experts() + "/loop", experts() + "/loop");
+  EXPECT_EQ(run_cli("static --base " + base() + " --experts-dir " + experts() + " --out " + (dir_ / "out"), nullptr, &err), 2);
+  EXPECT_NE(err.find("loop"), std::string::npos) << err;
+  fs::remove(experts() + "/loop");
+  // The stage of a run killed outright is removed by the next run to that destination; the
+  // stage of a run still alive (its folder locked) is left alone.
+  const std::string stale = dir_ / ".out.pwmerge-tmp-dead01", live = dir_ / ".out.pwmerge-tmp-live01";
+  fs::create_directories(stale + "/partial");
+  fs::create_directories(live);
+  const int fd = ::open(live.c_str(), O_RDONLY | O_DIRECTORY);
+  ASSERT_GE(fd, 0);
+  ASSERT_EQ(::flock(fd, LOCK_EX), 0);
+  EXPECT_EQ(run_cli("static --base " + base() + " --experts-dir " + experts() + " --out " + (dir_ / "out"), nullptr, &err), 0) << err;
+  EXPECT_FALSE(fs::exists(stale));
+  EXPECT_TRUE(fs::exists(live));
+  ::close(fd);
+  EXPECT_TRUE(fs::exists(dir_ / "out/pwmerge.json"));
 }
 
 TEST_F(Reliability, ThreadsAreCapped) {

@@ -11,6 +11,9 @@
 //    atomically (renameat2 RENAME_EXCHANGE) and then deleted. Without commit() the destructor
 //    deletes the stage: an interrupted or failed run leaves the destination as it was.
 //  * The constructor refuses an existing destination unless `overwrite` (kUsage).
+//  * Each stage is locked (flock on its folder) while its run lives. A run killed outright
+//    (SIGKILL, power loss) leaves its stage behind, unlocked: the next run to the same
+//    destination removes every stage whose lock it can take, and never a live one.
 #pragma once
 
 #include <pwmerge/formats/sha256.h>
@@ -90,6 +93,7 @@ class StagedDirectory {
  private:
   std::string destination_;
   std::string staging_;
+  int lock_fd_ = -1;  // flock held on the staging folder for the whole run
   bool overwrite_;
   bool committed_ = false;
 };
