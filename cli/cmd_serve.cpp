@@ -5,6 +5,7 @@
 
 #include <pwmerge/error.h>
 #include <pwmerge/formats/output.h>
+#include <pwmerge/lcm_log.h>
 #include <pwmerge/lcm_url.h>
 #include <pwmerge/routing_service.h>
 
@@ -68,6 +69,8 @@ int serve(const BankArgs& bank_args, const RouterArgs& router_args, const ServeA
       throw UsageError("--decision-url: " + std::string(e.what()));
     }
   }
+  // liblcm trusts a log's event lengths (a crafted one crashes it): check the whole log first.
+  if (in_url.replay()) check_lcm_log(in_url.address);
   const BankInputs inputs = open_bank_inputs(bank_args);
   const Router router = Router::build(*inputs.bank, options);
   RoutingService service(router, expert_names(*inputs.bank));

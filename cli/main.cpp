@@ -5,6 +5,7 @@
 #include <pwmerge/version.h>
 
 #include <cstdio>
+#include <new>
 #include <malloc.h>
 
 int main(int argc, char** argv) {
@@ -36,6 +37,9 @@ int main(int argc, char** argv) {
   } catch (const pwmerge::Error& e) {
     std::fprintf(stderr, "pwmerge: error: %s\n", e.what());
     return e.category() == pwmerge::ErrorCategory::kUsage ? kExitUsage : kExitError;
+  } catch (const std::bad_alloc&) {
+    std::fprintf(stderr, "pwmerge: error: out of memory (the library names the tensor where it can; try fewer --threads)\n");
+    return kExitError;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "pwmerge: error: %s\n", e.what());
     return kExitError;

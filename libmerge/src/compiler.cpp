@@ -256,7 +256,26 @@ class Compilation {
 
   // W0 is read and decoded once per module, whatever the number of lambdas: every variant but
   // the last folds into a copy, the last into W0 itself.
+  // std::bad_alloc names nothing; a module that does not fit in memory is named with its size.
+  template <typename F>
+  static ModuleResult naming_memory_failures(const BankModule& module, F&& work) {
+    try {
+      return work();
+    } catch (const std::bad_alloc&) {
+      throw Error(ErrorCategory::kIo, "", module.base_tensor, Error::kNoOffset,
+                  "out of memory merging this module: its weights alone take " + std::to_string(module.rows * module.cols * 4) +
+                      " bytes as float (fewer --threads hold fewer modules at once)");
+    }
+  }
+
   ModuleResult fold_all(const BankModule& module, Dtype dtype) const {
+    return naming_memory_failures(module, [&] { return fold_all_unchecked(module, dtype); });
+  }
+  ModuleResult factors_all(const BankModule& module) const {
+    return naming_memory_failures(module, [&] { return factors_all_unchecked(module); });
+  }
+
+  ModuleResult fold_all_unchecked(const BankModule& module, Dtype dtype) const {
     throw_if_cancelled();
     const ModuleUpdate update = request_.update(module);
     const std::size_t numel = module.rows * module.cols;
@@ -274,7 +293,7 @@ class Compilation {
     return r;
   }
 
-  ModuleResult factors_all(const BankModule& module) const {
+  ModuleResult factors_all_unchecked(const BankModule& module) const {
     throw_if_cancelled();
     const ModuleUpdate merged = request_.update(module);
     TruncationReport truncation;
