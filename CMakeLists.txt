@@ -41,9 +41,12 @@ find_package(RE2 REQUIRED)
 include(PwmergeWarnings)
 
 if(PWMERGE_SANITIZE)
-  # Every target of the build, so that no frame of pwmerge runs uninstrumented.
-  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
-  add_link_options(-fsanitize=address,undefined)
+  # Every target of the build, so that no frame of pwmerge runs uninstrumented. The vptr check
+  # is off: liblcm's C++ header hands each subscription through its C dispatch as void* and
+  # UBSan reports the cast back in lcm-cpp-impl.hpp (LCMMHUntypedSubscription::cb_func) as an
+  # invalid vptr, with ASan seeing no bad access there; not a pwmerge frame, and not fixable here.
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize=vptr -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined -fno-sanitize=vptr)
 endif()
 
 # Flags shared by pwmerge's own targets.
