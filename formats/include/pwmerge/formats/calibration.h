@@ -5,7 +5,7 @@
 //   calib.<module>.<expert>   [N, d_in]  F32, F16, BF16 or F64, one row per token: the inputs
 //                             of the linear layer <module> (base module name, e.g.
 //                             action_head.model.transformer_blocks.0.attn1.to_k) while the
-//                             policy ran with expert <expert> (the expert folder's base name).
+//                             policy ran with expert <expert> (its name, PeftAdapter::name()).
 //   __metadata__ optional; "pwmerge.kind", when present, is "ssr-raw".
 //   The same (module, expert) may appear in several files: their rows add up.
 // Reduced statistics (what `pwmerge calib reduce` writes), per module adapted by >= 2 experts:
