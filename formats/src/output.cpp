@@ -170,12 +170,8 @@ void copy_file_verbatim(const std::string& source, const std::string& destinatio
 namespace {
 // Whether `inner` is `outer` or lies below it (both absolute and normalised).
 bool is_within(const fs::path& inner, const fs::path& outer) {
-  auto i = inner.begin();
-  for (auto o = outer.begin(); o != outer.end(); ++o, ++i) {
-    if (o->empty()) continue;  // a trailing separator
-    if (i == inner.end() || *i != *o) return false;
-  }
-  return true;
+  const fs::path rel = inner.lexically_relative(outer);
+  return !rel.empty() && *rel.begin() != "..";
 }
 }  // namespace
 

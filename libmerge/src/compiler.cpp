@@ -179,6 +179,7 @@ class Compilation {
     // pool_ is the last member: destroyed first, it discards queued modules and joins the
     // running ones while everything they read is still alive (an error or an interrupt).
     for (const auto& m : request.bank->modules()) by_tensor_.emplace(m.base_tensor, &m);
+    if (request.base) base_files_ = regular_files_below(request.base->folder());  // listed once per run
     frozen_files_ = choose_frozen_files(request.profile, request.base ? &request.base->folder() : nullptr, request.bank->expert_pointers());
     // A sweep holds one result per value for every module in flight: keep fewer in flight.
     window_ = request.modules_in_flight       ? request.modules_in_flight
@@ -188,6 +189,13 @@ class Compilation {
 
   CompileReport run() {
     const std::vector<InputState> inputs_at_start = input_states();
+    // Every input folder and file, each file also by its resolved target (a Hugging Face cache
+    // snapshot links into ../../blobs/, which an output must not replace either).
+    std::vector<std::string> input_paths = request_.other_inputs;
+    if (request_.base) input_paths.push_back(request_.base->folder());
+    for (const auto& e : request_.bank->experts()) input_paths.push_back(e.folder());
+    for (const auto& st : inputs_at_start) input_paths.push_back(st.path);
+    require_output_outside_inputs(options_.out_dir, input_paths);
     StagedDirectory stage(options_.out_dir, options_.force);
     report_.out_dir = options_.out_dir;
     report_.format = options_.format;
@@ -307,11 +315,12 @@ class Compilation {
     for (const auto& v : variants_) {
       // PEFT's convention: Linear stores lora_B [out, k] @ lora_A [k, in]; Conv1D the transpose.
       const auto b = v.lambda * update.b;
-      const Eigen::MatrixXf bf = b.cast<float>(), af = update.a.cast<float>();
-      require_finite(*request_.bank, module, std::span<const float>(bf.data(), static_cast<std::size_t>(bf.size())), Dtype::kF32);
-      require_finite(*request_.bank, module, std::span<const float>(af.data(), static_cast<std::size_t>(af.size())), Dtype::kF32);
       if (module.fan_in_fan_out) r.factors.emplace_back(encode_f32(b.transpose()), encode_f32(update.a.transpose()));
       else r.factors.emplace_back(encode_f32(update.a), encode_f32(b));
+      // Checked on the float bytes to be written: no second cast of the factors.
+      for (const auto* bytes : {&r.factors.back().first, &r.factors.back().second})
+        require_finite(*request_.bank, module,
+                       std::span<const float>(reinterpret_cast<const float*>(bytes->data()), bytes->size() / sizeof(float)), Dtype::kF32);
     }
     return r;
   }
@@ -396,7 +405,7 @@ class Compilation {
     handled.emplace(kIndexFileName);
     handled.emplace(kManifestName);
     for (const auto& f : frozen_files_) handled.insert(f.file);  // copied by copy_frozen_files
-    for (const auto& rel : regular_files_below(base.folder()))
+    for (const auto& rel : base_files_)
       if (!handled.count(rel))
         for (const auto& v : variants_) copy((fs::path(base.folder()) / rel).string(), path_in(stage, v, rel));
   }
@@ -558,7 +567,7 @@ class Compilation {
   std::vector<InputState> input_states() const {
     std::vector<std::string> paths;
     if (request_.base)
-      for (const auto& rel : regular_files_below(request_.base->folder())) paths.push_back((fs::path(request_.base->folder()) / rel).string());
+      for (const auto& rel : base_files_) paths.push_back((fs::path(request_.base->folder()) / rel).string());
     for (const auto& e : request_.bank->experts()) {
       paths.push_back((fs::path(e.folder()) / kAdapterConfigName).string());
       paths.push_back(e.weights().path());
@@ -601,7 +610,7 @@ class Compilation {
     };
     // The whole base is copied, so all of it is an input; of an expert (often a trainer's run
     // folder, with checkpoints and logs beside the adapter) only the files pwmerge reads.
-    if (request_.base) out.manifest["base"] = {{"files", hash_listed(request_.base->folder(), regular_files_below(request_.base->folder()))}};
+    if (request_.base) out.manifest["base"] = {{"files", hash_listed(request_.base->folder(), base_files_)}};
     Json experts = Json::array();
     for (const auto& e : request_.bank->experts()) {
       std::vector<std::string> read = {std::string(kAdapterConfigName), std::string(kAdapterWeightsName)};
@@ -654,6 +663,7 @@ class Compilation {
   std::size_t done_modules_ = 0;
   std::optional<std::vector<FrozenDigest>> base_frozen_digests_;
   std::vector<FrozenFileChoice> frozen_files_;
+  std::vector<std::string> base_files_;  // the base folder's files, relative names
   std::unordered_map<std::string, std::string> digests_;  // absolute path -> sha256
   std::vector<std::pair<std::string, std::string>> copies_;  // (source, destination) copied verbatim
   CompileReport report_;
@@ -737,18 +747,6 @@ CompileReport compile(const CompileRequest& request, const CompileOptions& optio
         throw_error(ErrorCategory::kUsage, "", "lambda value " + lambda_folder_name(request.lambdas[i]).substr(7) + " is listed twice");
   std::string error;
   if (!options.is_valid(request.base != nullptr, &error)) throw_error(ErrorCategory::kUsage, "", error);
-  // Every input, and every file of the base by its resolved target too (a Hugging Face cache
-  // snapshot links into ../../blobs/, which an output must not replace either).
-  std::vector<std::string> inputs = request.other_inputs;
-  if (request.base) {
-    inputs.push_back(request.base->folder());
-    for (const auto& rel : regular_files_below(request.base->folder())) inputs.push_back((fs::path(request.base->folder()) / rel).string());
-  }
-  for (const auto& e : request.bank->experts()) {
-    inputs.push_back(e.folder());
-    inputs.push_back(e.weights().path());
-  }
-  require_output_outside_inputs(options.out_dir, inputs);
   return Compilation(request, options, progress).run();
 }
 
