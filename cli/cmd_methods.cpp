@@ -16,7 +16,7 @@ std::string parameter_help(std::string_view parameter) {
   std::string users, command;
   std::size_t taking = 0, of_command = 0;
   for (const auto& m : merge_methods())
-    if (std::find(m.parameters.begin(), m.parameters.end(), p->name) != m.parameters.end()) {
+    if (m.takes(p->name)) {
       users += (users.empty() ? "" : ", ") + m.name;
       command = m.command;
       ++taking;
@@ -26,6 +26,23 @@ std::string parameter_help(std::string_view parameter) {
   const std::string range = p->range_text();
   if (!range.empty()) text += (range.front() == '(' || range.front() == '[' ? ", in " : ", ") + range;
   return text;
+}
+
+std::string default_help(std::string_view parameter, std::string_view command) {
+  std::vector<std::pair<std::string, std::string>> groups;  // default, methods; in registry order
+  for (const auto& m : merge_methods()) {
+    if (m.command != command || !m.takes(parameter)) continue;
+    const Json d = m.default_of(parameter);
+    const std::string text = d.is_null() ? "none: must be given" : d.dump();
+    auto group = std::find_if(groups.begin(), groups.end(), [&](const auto& g) { return g.first == text; });
+    if (group == groups.end()) groups.emplace_back(text, m.name);
+    else group->second += ", " + m.name;
+  }
+  if (groups.empty()) return "";
+  std::string out = "default ";
+  for (std::size_t i = 0; i < groups.size(); ++i)
+    out += (i ? ", " : "") + groups[i].first + (groups.size() > 1 ? " (" + groups[i].second + ")" : "");
+  return out;
 }
 
 std::string method_help(std::string_view command) {
@@ -38,7 +55,7 @@ std::string method_help(std::string_view command) {
 std::string with_flag_names(const std::string& message) {
   for (const auto& p : merge_parameters()) {
     const std::size_t n = p.name.size();
-    if (message.compare(0, n, p.name) == 0 && message.size() > n && (message[n] == ' ' || message[n] == '['))
+    if (message.compare(0, n, p.name) == 0 && message.size() > n && (message[n] == ' ' || message[n] == '[' || message[n] == ':'))
       return p.flag() + message.substr(n);
   }
   return message;
@@ -60,7 +77,8 @@ Command add_methods(CLI::App& app) {
                           m.command == "static" ? (" --method " + m.name).c_str() : "", m.summary.c_str());
               for (const auto& name : m.parameters) {
                 const ParameterInfo* p = find_merge_parameter(name);
-                std::printf("    %-18s default %s%s\n", p->flag().c_str(), p->default_value.is_null() ? "none" : p->default_value.dump().c_str(),
+                const Json d = m.default_of(name);
+                std::printf("    %-18s default %s%s\n", p->flag().c_str(), d.is_null() ? "none" : d.dump().c_str(),
                             p->range_text().empty() ? "" : ("; " + p->range_text()).c_str());
               }
               std::string needs;

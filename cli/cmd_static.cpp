@@ -4,6 +4,7 @@
 #include "method_options.h"
 
 #include <pwmerge/compiler.h>
+#include <pwmerge/error.h>
 #include <pwmerge/interface.h>
 #include <pwmerge/methods.h>
 #include <pwmerge/formats/sha256.h>
@@ -11,6 +12,7 @@
 #include <pwmerge/static_merge.h>
 
 #include <cstdio>
+#include <map>
 #include <optional>
 
 namespace pwmerge::cli {
@@ -22,14 +24,13 @@ struct StaticArgs {
   OutputArgs output;
   std::string lambda = "1.0";
   std::string space = "core";
-  double density = 0.2;
-  std::string sign_method = "mass";
-  double common_fraction = 0.8;
   std::string weights;
   bool json = false;
   std::string calib;
-  double ridge = 1e-4;
-  bool ridge_given = false;
+  // The methods' own parameters, one flag each, from the registry; unset = the method's default.
+  std::map<std::string, std::optional<double>> numbers;
+  std::optional<std::string> sign_method;
+  std::optional<std::uint64_t> seed;
 };
 
 int run_static(const StaticArgs& args) {
@@ -38,13 +39,11 @@ int run_static(const StaticArgs& args) {
   merge.method = *parse_method(args.method);
   merge.space = args.space == "weight" ? MergeSpace::kWeight : MergeSpace::kCore;
   merge.lambdas = parse_lambda_list(args.lambda, "--lambda");
-  merge.density = args.density;
-  merge.sign_method = args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;
-  merge.common_fraction = args.common_fraction;
-  merge.ridge = args.ridge;
+  for (const auto& [name, value] : args.numbers) merge.*numeric_option(name) = value;
+  if (args.sign_method) merge.sign_method = *args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;
+  merge.seed = args.seed;
   if (merge.method == MergeMethod::kSSR && args.calib.empty()) throw UsageError("--method ssr needs calibration data: --calib FILE");
   if (merge.method != MergeMethod::kSSR && !args.calib.empty()) throw UsageError("--calib applies to --method ssr only");
-  if (merge.method != MergeMethod::kSSR && args.ridge_given) throw UsageError("--ridge applies to --method ssr only");
   if (!args.weights.empty()) merge.weights = parse_number_list(args.weights, "--weights");
 
   const CompileOptions compile_options = compile_options_from(args.output, !args.bank.base.empty());
@@ -128,23 +127,26 @@ Command add_static(CLI::App& app) {
       ->check(CLI::IsMember(merge_method_names("static")))->capture_default_str();
   cmd->add_option("--calib", args->calib,
                   "ssr: calibration file, raw inputs (calib.<module>.<expert>) or statistics from `pwmerge calib reduce`");
-  // Ranges are checked by the library against the registry (one message, naming the flag).
-  auto* ridge = cmd->add_option("--ridge", args->ridge, parameter_help("ridge"))->capture_default_str();
   cmd->add_option("--space", args->space, parameter_help("space"))
       ->check(CLI::IsMember(find_merge_parameter("space")->choices))->capture_default_str();
-  cmd->add_option("--density", args->density, parameter_help("density"))->capture_default_str();
-  cmd->add_option("--sign-method", args->sign_method, parameter_help("sign_method"))
-      ->check(CLI::IsMember(find_merge_parameter("sign_method")->choices))->capture_default_str();
-  cmd->add_option("--common-fraction", args->common_fraction, parameter_help("common_fraction"))->capture_default_str();
+  // One flag per parameter the static methods take. Ranges, defaults per method and whether the
+  // method takes the parameter at all are checked by the library against the registry (one
+  // message, naming the flag).
+  for (const auto& p : merge_parameters()) {
+    if (p.name == "lambda" || p.name == "weights" || p.name == "space" || default_help(p.name, "static").empty()) continue;
+    const std::string help = parameter_help(p.name) + "; " + default_help(p.name, "static");
+    if (p.type == ParameterInfo::Type::kNumber) cmd->add_option(p.flag(), args->numbers[p.name], help);
+    else if (p.type == ParameterInfo::Type::kInteger) cmd->add_option(p.flag(), args->seed, help);
+    else cmd->add_option(p.flag(), args->sign_method, help)->check(CLI::IsMember(p.choices));
+    PWM_ASSERT(p.type != ParameterInfo::Type::kInteger || p.name == "seed");
+    PWM_ASSERT(p.type != ParameterInfo::Type::kChoice || p.name == "sign_method");
+  }
   add_bank_options(cmd, args->bank, "Base checkpoint folder (required for --format checkpoint)");
   add_output_options(cmd, args->output, true);
   cmd->add_option("--lambda", args->lambda, parameter_help("lambda"))->capture_default_str();
   cmd->add_option("--weights", args->weights, parameter_help("weights"));
   cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
-  return {cmd, [args, ridge] {
-            args->ridge_given = ridge->count() > 0;
-            return run_static(*args);
-          }};
+  return {cmd, [args] { return run_static(*args); }};
 }
 
 }  // namespace pwmerge::cli

@@ -10,6 +10,9 @@ namespace pwmerge::cli {
 
 // The parameter's help with its valid range: "ties: fraction of entries kept per expert, in (0, 1]".
 std::string parameter_help(std::string_view parameter);
+// "default 0.2 (ties, magnitude-prune), 0.7 (dare, dare-ties), none: must be given (breadcrumbs)"
+// over the methods `command` runs that take the parameter; "" when none takes it.
+std::string default_help(std::string_view parameter, std::string_view command);
 // "wa: weighted average ...; ta: ..." over the methods `command` runs.
 std::string method_help(std::string_view command);
 // A library message that begins with a registry parameter's name ("density = 1.5: ...") with

@@ -8,6 +8,13 @@ add_library(pwmerge_merge
   src/methods.cpp
   src/nonlinear_operators.cpp
   src/magnitude_prune.cpp
+  src/consensus.cpp
+  src/dare.cpp
+  src/breadcrumbs.cpp
+  src/della.cpp
+  src/cart.cpp
+  src/model_stock.cpp
+  src/nuslerp.cpp
   src/sparse_matrix.cpp
   src/sparse_ties.cpp
   src/static_merge.cpp

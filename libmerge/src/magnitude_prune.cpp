@@ -25,4 +25,11 @@ Eigen::MatrixXd magnitude_prune_merge(const std::vector<Eigen::MatrixXd>& tensor
   return merged;
 }
 
+Eigen::MatrixXd magnitude_prune_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
+  MagnitudePruneStats stats;
+  Eigen::MatrixXd merged = magnitude_prune_merge(in.tensors, in.weights, *o.density, &stats);
+  if (diagnostics) *diagnostics = stats.to_json();
+  return merged;
+}
+
 }  // namespace pwmerge

@@ -1,5 +1,6 @@
 #include <pwmerge/nonlinear_operators.h>
 
+#include <pwmerge/consensus.h>
 #include <pwmerge/error.h>
 
 #include <algorithm>
@@ -86,8 +87,12 @@ Eigen::Index magnitude_keep_count(double density, Eigen::Index numel) {
 
 Eigen::MatrixXd magnitude_trim(const Eigen::MatrixXd& t, double density) {
   PWM_ASSERT(density > 0 && density <= 1);
+  return magnitude_band(t, 0, magnitude_keep_count(density, t.size()));
+}
+
+Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& t, Eigen::Index skip, Eigen::Index keep) {
   const Eigen::Index rows = t.rows(), cols = t.cols(), numel = rows * cols;
-  const Eigen::Index keep = magnitude_keep_count(density, numel);
+  PWM_ASSERT(skip >= 0 && keep >= 0 && skip + keep <= numel);
   // A strict total order (magnitude descending, then flat index ascending) makes the selection
   // unique, so nth_element picks exactly the same entries everywhere, in linear time.
   std::vector<Eigen::Index> order(static_cast<std::size_t>(numel));
@@ -96,9 +101,10 @@ Eigen::MatrixXd magnitude_trim(const Eigen::MatrixXd& t, double density) {
     const double ma = std::abs(at_flat(t, a)), mb = std::abs(at_flat(t, b));
     return ma != mb ? ma > mb : a < b;
   };
-  if (keep < numel) std::nth_element(order.begin(), order.begin() + keep, order.end(), before);
+  if (skip > 0 && skip < numel) std::nth_element(order.begin(), order.begin() + skip, order.end(), before);
+  if (skip + keep < numel) std::nth_element(order.begin() + skip, order.begin() + skip + keep, order.end(), before);
   Eigen::MatrixXd kept = Eigen::MatrixXd::Zero(rows, cols);
-  for (Eigen::Index k = 0; k < keep; ++k) {
+  for (Eigen::Index k = skip; k < skip + keep; ++k) {
     const Eigen::Index i = order[static_cast<std::size_t>(k)];
     kept(i / cols, i % cols) = at_flat(t, i);
   }
@@ -107,43 +113,13 @@ Eigen::MatrixXd magnitude_trim(const Eigen::MatrixXd& t, double density) {
 
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats) {
   check_same_shape(tensors);
-  const Eigen::Index rows = tensors.front().rows(), cols = tensors.front().cols(), numel = rows * cols;
-  const Eigen::Index keep = magnitude_keep_count(density, numel);
   std::vector<Eigen::MatrixXd> trimmed;
   for (const auto& t : tensors) trimmed.push_back(magnitude_trim(t, density));
-  Eigen::MatrixXd merged = Eigen::MatrixXd::Zero(rows, cols);
-  Eigen::Index conflicts = 0, touched = 0, nonzero = 0;
-  for (Eigen::Index j = 0; j < cols; ++j)
-    for (Eigen::Index i = 0; i < rows; ++i) {
-      double mass = 0;
-      int votes = 0;
-      bool positive = false, negative = false;
-      for (const auto& t : trimmed) {
-        const double v = t(i, j);
-        mass += v;
-        votes += (v > 0) - (v < 0);
-        positive = positive || v > 0;
-        negative = negative || v < 0;
-      }
-      if (!positive && !negative) continue;
-      ++touched;
-      conflicts += positive && negative;
-      const double elected = (sign == SignMethod::kMass ? mass : static_cast<double>(votes)) >= 0 ? 1.0 : -1.0;
-      double sum = 0;
-      int agree = 0;
-      for (const auto& t : trimmed) {
-        const double v = t(i, j);
-        if (v != 0 && (v > 0) == (elected > 0)) {
-          sum += v;
-          ++agree;
-        }
-      }
-      if (agree > 0) {
-        merged(i, j) = sum / agree;
-        ++nonzero;
-      }
-    }
-  if (stats) *stats = TiesStats::from_counts(keep, numel, touched, conflicts, nonzero);
+  ConsensusCounts counts;
+  Eigen::MatrixXd merged = consensus_merge(trimmed, std::vector<double>(tensors.size(), 1.0),
+                                           sign == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount,
+                                           Divisor::kCount, &counts);
+  if (stats) *stats = TiesStats::from_counts(magnitude_keep_count(density, merged.size()), merged.size(), counts.touched, counts.conflicts, counts.nonzero);
   return merged;
 }
 
@@ -233,6 +209,33 @@ Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumS
   }
   if (stats) stats->singular_values = descending(s_cat);
   return polar_factor(u_cat) * s_cat.asDiagonal() * polar_factor(v_cat).transpose();
+}
+
+Eigen::MatrixXd ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
+  TiesStats stats;
+  Eigen::MatrixXd merged = ties_merge(in.tensors, *o.density, *o.sign_method, &stats);
+  if (diagnostics) *diagnostics = stats.to_json();
+  return merged;
+}
+
+namespace {
+Eigen::MatrixXd with_spectrum(Eigen::MatrixXd merged, const SpectrumStats& stats, Json* diagnostics) {
+  if (diagnostics) *diagnostics = stats.to_json();
+  return merged;
+}
+}  // namespace
+
+Eigen::MatrixXd iso_c_operator(const OperatorInput& in, const MergeOptions&, Json* diagnostics) {
+  SpectrumStats stats;
+  return with_spectrum(iso_c_merge(in.tensors, &stats), stats, diagnostics);
+}
+Eigen::MatrixXd iso_cts_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
+  SpectrumStats stats;
+  return with_spectrum(iso_cts_merge(in.tensors, *o.common_fraction, &stats), stats, diagnostics);
+}
+Eigen::MatrixXd tsv_operator(const OperatorInput& in, const MergeOptions&, Json* diagnostics) {
+  SpectrumStats stats;
+  return with_spectrum(tsv_merge(in.tensors, &stats), stats, diagnostics);
 }
 
 }  // namespace pwmerge

@@ -13,14 +13,6 @@
 namespace pwmerge {
 namespace {
 
-struct MethodName {
-  MergeMethod method;
-  const char* name;
-};
-constexpr MethodName kMethods[] = {{MergeMethod::kWA, "wa"},     {MergeMethod::kTA, "ta"},        {MergeMethod::kTIES, "ties"},
-                                   {MergeMethod::kISOC, "iso-c"}, {MergeMethod::kISOCTS, "iso-cts"}, {MergeMethod::kTSV, "tsv"},
-                                   {MergeMethod::kSSR, "ssr"},   {MergeMethod::kMagnitudePrune, "magnitude-prune"}};
-
 std::string number_text(double v) {
   char buf[64];
   const auto r = std::to_chars(buf, buf + sizeof buf, v);
@@ -37,25 +29,55 @@ double parse_double(const std::string& text, const std::string& flag) {
 
 }  // namespace
 
-const char* method_name(MergeMethod method) {
-  for (const auto& m : kMethods)
-    if (m.method == method) return m.name;
-  return "?";
+const char* method_name(MergeMethod method) { return method_info(method).name.c_str(); }
+
+std::optional<MergeMethod> parse_method(std::string_view name) {
+  const MethodInfo* info = find_merge_method(name);
+  return info ? info->method : std::nullopt;
 }
 
-std::optional<MergeMethod> parse_method(const std::string& name) {
-  for (const auto& m : kMethods)
-    if (name == m.name) return m.method;
-  return std::nullopt;
-}
+bool is_linear(MergeMethod method) { return method_info(method).linear; }
 
-bool is_linear(MergeMethod method) { return method == MergeMethod::kWA || method == MergeMethod::kTA; }
+const char* space_name(MergeSpace space) { return space == MergeSpace::kCore ? "core" : "weight"; }
 
-double MergeOptions::*numeric_option(std::string_view name) {
+std::optional<double> MergeOptions::*numeric_option(std::string_view name) {
   if (name == "density") return &MergeOptions::density;
+  if (name == "gamma") return &MergeOptions::gamma;
+  if (name == "epsilon") return &MergeOptions::epsilon;
+  if (name == "beta") return &MergeOptions::beta;
+  if (name == "rank_fraction") return &MergeOptions::rank_fraction;
+  if (name == "t") return &MergeOptions::t;
   if (name == "common_fraction") return &MergeOptions::common_fraction;
   if (name == "ridge") return &MergeOptions::ridge;
   return nullptr;
+}
+
+namespace {
+
+// Whether the parameter `name` is set in `o`: the one place that knows which field is which.
+bool is_set(const MergeOptions& o, std::string_view name) {
+  if (const auto field = numeric_option(name)) return (o.*field).has_value();
+  if (name == "sign_method") return o.sign_method.has_value();
+  if (name == "seed") return o.seed.has_value();
+  if (name == "weights") return !o.weights.empty();
+  return false;  // lambda and space always have a value; the routing parameters are not merge options
+}
+
+void set_default(MergeOptions& o, std::string_view name, const Json& value) {
+  if (value.is_null()) return;
+  if (const auto field = numeric_option(name)) o.*field = value.get<double>();
+  else if (name == "sign_method") o.sign_method = value.get<std::string>() == "count" ? SignMethod::kCount : SignMethod::kMass;
+  else if (name == "seed") o.seed = value.get<std::uint64_t>();
+}
+
+}  // namespace
+
+MergeOptions MergeOptions::resolved() const {
+  const MethodInfo& info = method_info(method);
+  MergeOptions o = *this;
+  for (const auto& name : info.parameters)
+    if (!is_set(o, name)) set_default(o, name, info.default_of(name));
+  return o;
 }
 
 bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const {
@@ -65,18 +87,26 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
   };
   // Messages name the library's parameters (the registry's names, methods.h); the CLI puts its
   // flags in their place.
+  const MethodInfo& info = method_info(method);
+  const std::string name = info.name;
   if (expert_count == 0) return fail("experts = 0: at least one expert is needed");
+  if (std::find(info.spaces.begin(), info.spaces.end(), space_name(space)) == info.spaces.end())
+    return fail(std::string("space ") + space_name(space) + " given with method " + name + ": " + name + " runs in " +
+                (info.spaces.size() == 1 ? info.spaces.front() + " space only" : "other spaces"));
+  for (const auto& p : merge_parameters())
+    if (is_set(*this, p.name) && !info.takes(p.name))
+      return fail(p.name + " given with method " + name + ": " + name + " takes no " + p.name);
   if (lambdas.empty()) return fail("lambda is an empty list: at least one value is needed");
   for (const double l : lambdas)
     if (!std::isfinite(l)) return fail("lambda = " + number_text(l) + ": must be finite");
-  for (const char* name : {"density", "common_fraction", "ridge"})
-    if (const std::string problem = find_merge_parameter(name)->check(this->*numeric_option(name)); !problem.empty()) return fail(problem);
-  if (method == MergeMethod::kSSR && space == MergeSpace::kWeight)
-    return fail("space weight given with method ssr: ssr reweights the stacked factors (no weight-space variant)");
+  const MergeOptions o = resolved();
+  for (const auto& p : info.parameters) {
+    if (!is_set(o, p) && info.default_of(p).is_null() && p != "weights")
+      return fail(p + ": " + name + " has no default, a value is needed");
+    if (const auto field = numeric_option(p))
+      if (const std::string problem = find_merge_parameter(p)->check(*(o.*field)); !problem.empty()) return fail(problem);
+  }
   if (!weights.empty()) {
-    const auto& takes = find_merge_method(method_name(method))->parameters;
-    if (std::find(takes.begin(), takes.end(), "weights") == takes.end())
-      return fail(std::string("weights given with method ") + method_name(method) + ": " + method_name(method) + " takes no weights");
     if (weights.size() != expert_count)
       return fail("weights has " + std::to_string(weights.size()) + " values: one weight per expert (" + std::to_string(expert_count) +
                   ") is needed");
@@ -85,6 +115,8 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
     if (method == MergeMethod::kWA && std::accumulate(weights.begin(), weights.end(), 0.0) == 0.0)
       return fail("weights sum to 0: WA divides by the sum of the weights, which must not be 0");
   }
+  if (info.check)
+    if (const std::string problem = info.check(o, expert_count); !problem.empty()) return fail(problem);
   return true;
 }
 

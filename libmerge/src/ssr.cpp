@@ -83,7 +83,7 @@ namespace {
 class SsrMerge final : public Merge {
  public:
   SsrMerge(const ExpertBank& bank, const SsrStatistics& stats, const MergeOptions& options, Json calibration)
-      : bank_(bank), stats_(stats), options_(options), calibration_(std::move(calibration)) {}
+      : bank_(bank), stats_(stats), options_(options.resolved()), calibration_(std::move(calibration)) {}
 
   ModuleUpdate update(const BankModule& module) const override;
   std::uint64_t rank(const BankModule& module) const override { return module.total_rank(); }
@@ -113,7 +113,7 @@ ModuleUpdate SsrMerge::update(const BankModule& module) const {
   }
   const SsrModuleStats& s = found->second;
   const std::vector<Eigen::Index> ranks = detail::block_ranks(module);
-  const Eigen::MatrixXd router = ssr_router(s, options_.ridge, module.module);
+  const Eigen::MatrixXd router = ssr_router(s, *options_.ridge, module.module);
   const Eigen::Index r = router.rows();
   const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(r, r);
   double target = 0;

@@ -1,8 +1,8 @@
 #include <pwmerge/static_merge.h>
 
 #include <pwmerge/core_space.h>
+#include <pwmerge/counter_rng.h>
 #include <pwmerge/error.h>
-#include <pwmerge/magnitude_prune.h>
 #include <pwmerge/methods.h>
 #include <pwmerge/nonlinear_operators.h>
 
@@ -12,47 +12,19 @@
 namespace pwmerge {
 namespace {
 
-// A nonlinear method applied to the matrices of the experts that adapt a module; `weights` are
-// those experts' coefficients, in the same order.
-Eigen::MatrixXd apply_method(const MergeOptions& options, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights,
-                             Json* diagnostics) {
-  switch (options.method) {
-    case MergeMethod::kWA:
-    case MergeMethod::kTA:
-      break;  // written as concatenated factors before any operator runs
-    case MergeMethod::kSSR:
-      break;  // needs calibration statistics: ssr_merge_update() (ssr.h)
-    case MergeMethod::kTIES: {
-      TiesStats stats;
-      Eigen::MatrixXd merged = ties_merge(tensors, options.density, options.sign_method, &stats);
-      *diagnostics = stats.to_json();
-      return merged;
-    }
-    case MergeMethod::kMagnitudePrune: {
-      MagnitudePruneStats stats;
-      Eigen::MatrixXd merged = magnitude_prune_merge(tensors, weights, options.density, &stats);
-      *diagnostics = stats.to_json();
-      return merged;
-    }
-    case MergeMethod::kISOC:
-    case MergeMethod::kISOCTS:
-    case MergeMethod::kTSV: {
-      SpectrumStats stats;
-      Eigen::MatrixXd merged = options.method == MergeMethod::kISOC     ? iso_c_merge(tensors, &stats)
-                               : options.method == MergeMethod::kISOCTS ? iso_cts_merge(tensors, options.common_fraction, &stats)
-                                                                        : tsv_merge(tensors, &stats);
-      *diagnostics = stats.to_json();
-      return merged;
-    }
-  }
-  PWM_ASSERT(false);
-  return {};
+// A nonlinear method's operator (its registry entry's) on the matrices of the experts that
+// adapt a module; `weights` and `experts` are those experts' coefficients and bank indices.
+Eigen::MatrixXd apply_method(const MergeOptions& resolved, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights,
+                             const std::vector<std::size_t>& experts, std::string_view module, Json* diagnostics) {
+  const MethodInfo& info = method_info(resolved.method);
+  PWM_ASSERT(info.apply != nullptr);
+  return info.apply(OperatorInput{tensors, weights, experts, module, resolved.space}, resolved, diagnostics);
 }
 
 class StaticMerge final : public Merge {
  public:
   StaticMerge(const ExpertBank& bank, const MergeOptions& options)
-      : bank_(bank), options_(options), coefficients_(expert_coefficients(options, bank.size())) {}
+      : bank_(bank), options_(options.resolved()), coefficients_(expert_coefficients(options, bank.size())) {}
 
   ModuleUpdate update(const BankModule& module) const override;
   std::uint64_t rank(const BankModule& module) const override {
@@ -63,7 +35,7 @@ class StaticMerge final : public Merge {
 
  private:
   const ExpertBank& bank_;
-  const MergeOptions options_;
+  const MergeOptions options_;  // resolved: every parameter of the method set
   const std::vector<double> coefficients_;
 };
 
@@ -77,36 +49,41 @@ ModuleUpdate StaticMerge::update(const BankModule& module) const {
     return out;
   }
   std::vector<ExpertFactors> factors;
-  std::vector<double> weights;  // of the experts that adapt the module, in entry order
+  std::vector<double> weights;        // of the experts that adapt the module, in entry order
+  std::vector<std::size_t> experts;   // their bank indices
   for (const auto& entry : module.entries) {
     factors.push_back(bank_.load(module, entry));
     weights.push_back(coefficients_[entry.expert]);
+    experts.push_back(entry.expert);
   }
   if (options_.space == MergeSpace::kCore) {
     const CoreSpace space = build_core_space(factors);
-    out.low_rank = space.reconstruct_factors(apply_method(options_, space.cores, weights, &out.diagnostics));
+    out.low_rank = space.reconstruct_factors(apply_method(options_, space.cores, weights, experts, module.module, &out.diagnostics));
     return out;
   }
   if (options_.method == MergeMethod::kTIES) {
     TiesStats stats;
-    out.dense = sparse_ties_merge(factors, options_.density, options_.sign_method, &stats);
+    out.dense = sparse_ties_merge(factors, *options_.density, *options_.sign_method, &stats);
     out.diagnostics = stats.to_json();
     return out;
   }
   std::vector<Eigen::MatrixXd> dense;
   for (const auto& f : factors) dense.push_back(f.b * f.a);
   factors.clear();
-  out.dense = apply_method(options_, dense, weights, &out.diagnostics);
+  out.dense = apply_method(options_, dense, weights, experts, module.module, &out.diagnostics);
   return out;
 }
 
 }  // namespace
 
 Eigen::MatrixXd merge_matrices(const MergeOptions& options, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights,
-                               Json* diagnostics) {
-  PWM_ASSERT(!is_linear(options.method) && options.method != MergeMethod::kSSR && weights.size() == tensors.size());
-  Json ignored;
-  return apply_method(options, tensors, weights, diagnostics ? diagnostics : &ignored);
+                               std::string_view module, Json* diagnostics) {
+  PWM_ASSERT(weights.size() == tensors.size());
+  std::string error;
+  if (!options.is_valid(tensors.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
+  std::vector<std::size_t> experts(tensors.size());
+  for (std::size_t i = 0; i < experts.size(); ++i) experts[i] = i;
+  return apply_method(options.resolved(), tensors, weights, experts, module, diagnostics);
 }
 
 std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOptions& options) {
@@ -163,16 +140,18 @@ Eigen::MatrixXd weight_space_update(const ExpertBank& bank, const BankModule& mo
 Json static_merge_record(const ExpertBank& bank, const MergeOptions& options) {
   Json experts = Json::array();
   for (const auto& e : bank.experts()) experts.push_back(e.name());
-  Json record = {{"method", method_name(options.method)},
-                 {"space", options.space == MergeSpace::kCore ? "core" : "weight"},
-                 {"experts", experts}};
-  record["weights"] = options.weights.empty() ? Json(nullptr) : Json(options.weights);
+  const MergeOptions o = options.resolved();
+  Json record = {{"method", method_name(o.method)}, {"space", space_name(o.space)}, {"experts", experts}};
+  record["weights"] = o.weights.empty() ? Json(nullptr) : Json(o.weights);
   // Then the method's own parameters, as its registry entry lists them (lambda is recorded
-  // per output, space and weights above).
-  for (const auto& name : find_merge_method(method_name(options.method))->parameters) {
-    if (const auto field = numeric_option(name)) record[name] = options.*field;
-    else if (name == "sign_method") record[name] = options.sign_method == SignMethod::kMass ? "mass" : "count";
-    else PWM_ASSERT(name == "lambda" || name == "space" || name == "weights");
+  // per output, space and weights above), each as used: given or the method's default.
+  for (const auto& name : method_info(o.method).parameters) {
+    if (const auto field = numeric_option(name)) record[name] = *(o.*field);
+    else if (name == "sign_method") record[name] = *o.sign_method == SignMethod::kMass ? "mass" : "count";
+    else if (name == "seed") {
+      record[name] = *o.seed;
+      record["rng"] = kCounterRngName;
+    } else PWM_ASSERT(name == "lambda" || name == "space" || name == "weights");
   }
   return record;
 }
@@ -200,6 +179,13 @@ MergeOptions merge_options_from_record(const InputJson& record, const std::strin
   for (const auto& name : find_merge_method(method)->parameters) {
     const std::string where = "merge." + name;
     if (const auto member = numeric_option(name)) o.*member = json_number(field(name.c_str()), source, where);
+    else if (name == "seed") {
+      const InputJson& seed = field("seed");
+      if (!seed.is_number_unsigned()) throw_error(ErrorCategory::kFormat, source, where + " must be a non-negative integer");
+      o.seed = seed.get<std::uint64_t>();
+      if (text("rng") != kCounterRngName)
+        throw_error(ErrorCategory::kFormat, source, "merge.rng names a generator this pwmerge does not have (it has " + std::string(kCounterRngName) + ")");
+    }
     else if (name == "sign_method") {
       const std::string s = text("sign_method");
       if (s != "mass" && s != "count") throw_error(ErrorCategory::kFormat, source, where + " '" + s + "' is neither mass nor count");

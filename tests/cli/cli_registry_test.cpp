@@ -30,8 +30,19 @@ class RegistryMethods : public ::testing::TestWithParam<std::string> {
   }
   static void TearDownTestSuite() { dir_.reset(); }
   static std::string bank() { return *dir_ / "bank"; }
+  // A parameter without a default for this method is given the parameter's shared default; a
+  // method the three-expert bank does not suit (nuslerp) merges the first two experts.
   static std::string merge_cmd(const MethodInfo& m, const std::string& out, const std::string& extra) {
-    std::string cmd = "static --method " + m.name + " --experts-dir " + bank() + "/experts --out " + out + " " + extra;
+    MergeOptions options;
+    options.method = *m.method;
+    std::string cmd = "static --method " + m.name + " --out " + out + " " + extra;
+    for (const auto& p : m.parameters)
+      if (m.default_of(p).is_null() && p != "weights") {
+        if (const auto field = numeric_option(p)) options.*field = find_merge_parameter(p)->default_value.get<double>();
+        cmd += " " + find_merge_parameter(p)->flag() + " " + find_merge_parameter(p)->default_value.dump();
+      }
+    cmd += options.is_valid(3, nullptr) ? " --experts-dir " + bank() + "/experts"
+                                        : " --expert " + bank() + "/experts/expert-00 --expert " + bank() + "/experts/expert-01";
     if (m.needs_calibration) cmd += " --calib " + bank() + "/calib.safetensors";
     return cmd;
   }

@@ -168,9 +168,18 @@ TEST(Operators, OptionsValidateThemselves) {
   EXPECT_FALSE(o.is_valid(2, &error));
   EXPECT_NE(error.find("density"), std::string::npos);
   o.density = 1.0;
+  o.common_fraction = 0.5;  // a parameter ties does not take is an error, not ignored
+  EXPECT_FALSE(o.is_valid(2, &error));
+  EXPECT_EQ(error, "common_fraction given with method ties: ties takes no common_fraction");
+  o.density.reset();
+  o.method = MergeMethod::kISOCTS;
   o.common_fraction = 1.5;
   EXPECT_FALSE(o.is_valid(2, &error));
-  EXPECT_NE(error.find("common_fraction = "), std::string::npos);
+  EXPECT_EQ(error, "common_fraction = 1.5: must be in (0, 1]");
+  o.common_fraction.reset();
+  EXPECT_TRUE(o.is_valid(2, &error)) << error;
+  EXPECT_EQ(*o.resolved().common_fraction, 0.8);  // the registry's default fills what is not given
+  EXPECT_FALSE(o.resolved().density.has_value());
 }
 
 TEST(Operators, LambdaListsAndRanges) {

@@ -13,6 +13,7 @@
 #pragma once
 
 #include <pwmerge/formats/json.h>
+#include <pwmerge/operators.h>
 
 #include <Eigen/Dense>
 
@@ -28,5 +29,7 @@ struct MagnitudePruneStats {
 
 Eigen::MatrixXd magnitude_prune_merge(const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights, double density,
                                       MagnitudePruneStats* stats);
+// The registry's operator (operators.h MatrixOperator).
+Eigen::MatrixXd magnitude_prune_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
 
 }  // namespace pwmerge

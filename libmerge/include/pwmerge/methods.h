@@ -8,12 +8,18 @@
 //
 // Contract
 //  * merge_methods() is in a fixed order (the order `pwmerge methods` prints); names are
-//    unique; every parameter a method lists is in merge_parameters().
+//    unique; every parameter a method lists is in merge_parameters(), and every default it
+//    overrides is one it lists.
+//  * A method's default for a parameter is its own override, else the parameter's; null means
+//    none: the parameter must be given (MergeOptions::is_valid says so).
+//  * A static nonlinear method has an operator (`apply`); its registry entry, its source file
+//    and its oracle test are all that adding one takes (docs/ARCHITECTURE.md).
 //  * ParameterInfo::check() returns "" for an acceptable number or the library's message
 //    ("density = 1.5: must be in (0, 1]") naming the parameter, never a flag.
 #pragma once
 
 #include <pwmerge/formats/json.h>
+#include <pwmerge/operators.h>
 
 #include <optional>
 #include <string>
@@ -23,7 +29,7 @@
 namespace pwmerge {
 
 struct ParameterInfo {
-  enum class Type { kNumber, kNumbers, kChoice, kText };
+  enum class Type { kNumber, kNumbers, kChoice, kText, kInteger };
   std::string name;
   Type type = Type::kNumber;
   Json default_value;                    // null: none (e.g. weights: all 1)
@@ -49,14 +55,22 @@ struct MethodInfo {
   bool needs_context = false;
   bool random = false;
   std::string reference;                 // paper and official code
+  std::optional<MergeMethod> method;     // none for the routed context-guided merge
+  MatrixOperator apply = nullptr;        // the operator of a static nonlinear method
+  std::vector<std::pair<std::string, Json>> defaults;  // this method's own defaults (null: none)
+  // Constraints across parameters or on the bank, on resolved options: "" or the message.
+  std::string (*check)(const MergeOptions& resolved, std::size_t expert_count) = nullptr;
 
-  Json to_json() const;                  // parameters expanded from merge_parameters()
+  bool takes(std::string_view parameter) const;
+  Json default_of(std::string_view parameter) const;
+  Json to_json() const;                  // parameters expanded from merge_parameters(), with this method's defaults
 };
 
 const std::vector<ParameterInfo>& merge_parameters();
 const std::vector<MethodInfo>& merge_methods();
 const ParameterInfo* find_merge_parameter(std::string_view name);
 const MethodInfo* find_merge_method(std::string_view name);
+const MethodInfo& method_info(MergeMethod method);
 // The names of the methods `command` runs, in registry order.
 std::vector<std::string> merge_method_names(std::string_view command);
 

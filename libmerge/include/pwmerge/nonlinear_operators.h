@@ -25,14 +25,13 @@
 #pragma once
 
 #include <pwmerge/formats/json.h>
+#include <pwmerge/operators.h>
 
 #include <Eigen/Dense>
 
 #include <vector>
 
 namespace pwmerge {
-
-enum class SignMethod { kMass, kCount };
 
 struct TiesStats {
   double kept_fraction_per_expert = 0;  // floor(density numel) / numel
@@ -59,11 +58,20 @@ struct SpectrumStats {
 // magnitude kept (ties to the lower row-major index), the rest zero. density in (0, 1].
 Eigen::MatrixXd magnitude_trim(const Eigen::MatrixXd& tensor, double density);
 Eigen::Index magnitude_keep_count(double density, Eigen::Index numel);
+// The entries ranked skip .. skip + keep - 1 in that order (0 = the largest magnitude), the rest
+// zero: magnitude_trim is the band skip = 0; Breadcrumbs skips the outliers. skip + keep <= numel.
+Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& tensor, Eigen::Index skip, Eigen::Index keep);
 
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats);
 Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
 Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats);
 Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
+
+// The registry's operators (operators.h MatrixOperator) for the four methods above.
+Eigen::MatrixXd ties_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
+Eigen::MatrixXd iso_c_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
+Eigen::MatrixXd iso_cts_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
+Eigen::MatrixXd tsv_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
 
 // Python's round(): nearest integer, halves to the even neighbour (ISO-CTS subspace sizes).
 long long round_half_even(double value);

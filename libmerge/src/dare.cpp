@@ -1,0 +1,47 @@
+#include <pwmerge/dare.h>
+
+#include <pwmerge/consensus.h>
+#include <pwmerge/error.h>
+
+#include "sparsified.h"
+
+namespace pwmerge {
+
+Eigen::MatrixXd dare_drop(const Eigen::MatrixXd& x, double density, const CounterStream& stream, Eigen::Index* kept) {
+  PWM_ASSERT(density > 0 && density <= 1);
+  if (density == 1) {
+    if (kept) *kept = x.size();
+    return x;
+  }
+  Eigen::MatrixXd out = Eigen::MatrixXd::Zero(x.rows(), x.cols());
+  Eigen::Index count = 0;
+  for (Eigen::Index i = 0; i < x.rows(); ++i)
+    for (Eigen::Index j = 0; j < x.cols(); ++j)
+      if (stream.uniform(static_cast<std::uint64_t>(i * x.cols() + j)) < density) {
+        out(i, j) = x(i, j) / density;
+        ++count;
+      }
+  if (kept) *kept = count;
+  return out;
+}
+
+namespace {
+Sparsified dropped(const OperatorInput& in, const MergeOptions& o) {
+  return sparsify_each(in, *o.seed, [&](const Eigen::MatrixXd& x, const CounterStream& stream, Eigen::Index* kept) {
+    return dare_drop(x, *o.density, stream, kept);
+  });
+}
+}  // namespace
+
+Eigen::MatrixXd dare_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
+  const Sparsified s = dropped(in, o);
+  return s.weighted_sum(in.weights, diagnostics);
+}
+
+Eigen::MatrixXd dare_ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
+  const Sparsified s = dropped(in, o);
+  return s.consensus(in.weights, *o.sign_method == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount,
+                     Divisor::kCount, diagnostics);
+}
+
+}  // namespace pwmerge
