@@ -178,10 +178,17 @@ BENCHMARK(BM_ServeContextDecode)->Unit(benchmark::kMicrosecond);
 // differ: the counter rel_diff_vs_core = ||dW_weight - dW_core||_F / ||dW_core||_F reports by
 // how much (measured in the weight-space rows, against the Core Space result).
 // Every nonlinear static method in the registry (pwmerge/methods.h) with its default
-// parameters; ssr needs calibration statistics and has its own benchmarks below.
-pwmerge::MergeOptions default_options(const std::string& method) {
+// parameters (a parameter without a default gets the parameter's shared one: density 0.2);
+// ssr needs calibration statistics and has its own benchmarks below, and nuslerp, which takes
+// exactly two experts, is not registered for this 18-expert bank.
+pwmerge::MergeOptions default_options(const std::string& method, pwmerge::MergeSpace space = pwmerge::MergeSpace::kCore) {
+  const pwmerge::MethodInfo& info = *pwmerge::find_merge_method(method);
   pwmerge::MergeOptions o;
-  o.method = *pwmerge::parse_method(method);
+  o.method = *info.method;
+  o.space = space;
+  for (const auto& p : info.parameters)
+    if (const auto field = pwmerge::numeric_option(p); field && info.default_of(p).is_null())
+      o.*field = pwmerge::find_merge_parameter(p)->default_value.get<double>();
   return o;
 }
 const std::vector<double> kUnitWeights(kExperts, 1.0);
@@ -199,7 +206,7 @@ void BM_NonlinearCoreSpace(benchmark::State& state, const std::string& method) {
 
 void BM_NonlinearWeightSpace(benchmark::State& state, const std::string& method) {
   const auto experts = make_bank(1536, 1536);
-  const pwmerge::MergeOptions options = default_options(method);
+  const pwmerge::MergeOptions options = default_options(method, pwmerge::MergeSpace::kWeight);
   Eigen::MatrixXd result;
   for (auto _ : state) {
     std::vector<Eigen::MatrixXd> dense;
@@ -207,14 +214,14 @@ void BM_NonlinearWeightSpace(benchmark::State& state, const std::string& method)
     result = pwmerge::merge_matrices(options, dense, kUnitWeights);
     benchmark::DoNotOptimize(result.data());
   }
-  const Eigen::MatrixXd core = core_space_result(options, experts);
+  const Eigen::MatrixXd core = core_space_result(default_options(method), experts);
   state.counters["rel_diff_vs_core"] = (result - core).norm() / core.norm();
 }
 
 const int kRegisteredMethods = [] {
   int count = 0;
   for (const auto& m : pwmerge::merge_methods()) {
-    if (m.command != "static" || m.linear || m.needs_calibration) continue;
+    if (!m.apply || !default_options(m.name).is_valid(kExperts, nullptr)) continue;
     const std::string name = m.name;
     benchmark::RegisterBenchmark(("BM_NonlinearCoreSpace/" + name).c_str(), [name](benchmark::State& s) { BM_NonlinearCoreSpace(s, name); })
         ->Unit(benchmark::kMillisecond);

@@ -8,6 +8,7 @@
 
 #include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/json.h>
+#include <pwmerge/counter_rng.h>
 #include <pwmerge/methods.h>
 #include <pwmerge/operators.h>
 
@@ -77,12 +78,40 @@ TEST_P(RegistryMethods, CompilesVerifiesAndIsIndependentOfTheThreadCount) {
   }
 }
 
+// Random methods: the seed and the generator are in the manifest, another seed gives other
+// bytes, the same seed the same bytes run after run, and `verify --recompute` re-runs the draws.
+class RandomMethods : public RegistryMethods {};
+
+TEST_P(RandomMethods, AreKeyedByTheRecordedSeed) {
+  const MethodInfo& m = *find_merge_method(GetParam());
+  const std::string out = *dir_ / (m.name + "-seeded");
+  for (const char* run : {"-5a", "-5b", "-6"}) {
+    const std::string seed = run[1] == '5' ? "5" : "6";
+    ASSERT_EQ(run_cli(merge_cmd(m, out + run, "--base " + bank() + "/base --format adapter --seed " + seed)), 0) << m.name;
+  }
+  expect_same_tree(out + "-5a", out + "-5b");
+  EXPECT_NE(read_file(out + "-5a/adapter_model.safetensors"), read_file(out + "-6/adapter_model.safetensors"));
+  const Json manifest = read_ordered_json_file(out + "-5a/pwmerge.json");
+  EXPECT_EQ(manifest["merge"]["seed"], 5);
+  EXPECT_EQ(manifest["merge"]["rng"], kCounterRngName);
+  std::string report;
+  EXPECT_EQ(run_cli("verify --base " + bank() + "/base --recompute --experts-dir " + bank() + "/experts " + out + "-5a", &report), 0) << report;
+}
+
 std::string test_name(const ::testing::TestParamInfo<std::string>& p) {
   std::string name;
   for (char c : p.param) name += c == '-' ? '_' : c;
   return name;
 }
 INSTANTIATE_TEST_SUITE_P(Static, RegistryMethods, ::testing::ValuesIn(merge_method_names("static")), test_name);
+
+std::vector<std::string> random_method_names() {
+  std::vector<std::string> names;
+  for (const auto& m : merge_methods())
+    if (m.random) names.push_back(m.name);
+  return names;
+}
+INSTANTIATE_TEST_SUITE_P(Static, RandomMethods, ::testing::ValuesIn(random_method_names()), test_name);
 
 TEST(Registry, NamesAreUniqueAndEveryStaticMethodIsAnOperator) {
   std::set<std::string> seen;
@@ -130,6 +159,13 @@ TEST(Registry, TheCliSpeaksFlagsAndListsExactlyTheRegistry) {
             2);
   EXPECT_NE(err.find("--density = 1.5: must be in (0, 1]"), std::string::npos) << err;
   EXPECT_FALSE(fs::exists(dir / "o"));
+  // A flag the method does not take is refused, not ignored; a parameter without a default is asked for.
+  const std::string bank_flags = " --experts-dir " + (dir / "bank/experts") + " --format adapter --out " + (dir / "o");
+  EXPECT_EQ(run_cli("static --method ties --seed 3" + bank_flags, nullptr, &err), 2);
+  EXPECT_NE(err.find("--seed given with method ties: ties takes no seed"), std::string::npos) << err;
+  EXPECT_EQ(run_cli("static --method breadcrumbs" + bank_flags, nullptr, &err), 2);
+  EXPECT_NE(err.find("--density: breadcrumbs has no default, a value is needed"), std::string::npos) << err;
+  EXPECT_FALSE(fs::exists(dir / "o"));
 
   std::string out;
   ASSERT_EQ(run_cli("methods --json", &out), 0);
@@ -147,6 +183,13 @@ TEST(Registry, TheCliSpeaksFlagsAndListsExactlyTheRegistry) {
   EXPECT_EQ(ties["parameters"][2]["flag"], "--density");
   EXPECT_EQ(ties["parameters"][2]["default"], 0.2);
   EXPECT_EQ(ties["parameters"][2]["range"], "(0, 1]");
+  // Defaults are per method: dare keeps 70 % by default, breadcrumbs has no default density.
+  for (const auto& j : listed["methods"]) {
+    const MethodInfo& m = *find_merge_method(j["name"].get<std::string>());
+    for (const auto& p : j["parameters"]) EXPECT_EQ(p["default"], m.default_of(p["name"].get<std::string>())) << m.name;
+  }
+  EXPECT_EQ(find_merge_method("dare")->default_of("density"), 0.7);
+  EXPECT_TRUE(find_merge_method("breadcrumbs")->default_of("density").is_null());
 
   std::string help;
   ASSERT_EQ(run_cli("static --help", &help), 0);

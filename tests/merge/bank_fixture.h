@@ -37,4 +37,16 @@ std::string write_base(const std::string& folder, const BaseSpec& spec);
 
 std::string tiny_metadata(double q99 = 1.0);
 
+// A matrix written row by row: mat({{1, 2}, {3, 4}}).
+inline Eigen::MatrixXd mat(std::initializer_list<std::initializer_list<double>> rows) {
+  Eigen::MatrixXd m(static_cast<Eigen::Index>(rows.size()), static_cast<Eigen::Index>(rows.begin()->size()));
+  Eigen::Index i = 0;
+  for (const auto& row : rows) {
+    Eigen::Index j = 0;
+    for (const double v : row) m(i, j++) = v;
+    ++i;
+  }
+  return m;
+}
+
 }  // namespace pwmerge::test
