@@ -37,7 +37,7 @@ int run_static(const StaticArgs& args) {
   Stopwatch clock;
   MergeOptions merge;
   merge.method = *parse_method(args.method);
-  merge.space = args.space == "weight" ? MergeSpace::kWeight : MergeSpace::kCore;
+  merge.space = *parse_space(args.space);  // one of the registry's choices (checked by CLI11)
   merge.lambdas = parse_lambda_list(args.lambda, "--lambda");
   for (const auto& [name, value] : args.numbers) merge.*numeric_option(name) = value;
   if (args.sign_method) merge.sign_method = *args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;

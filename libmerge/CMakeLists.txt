@@ -4,6 +4,7 @@ configure_file(include/pwmerge/version.h.in ${CMAKE_CURRENT_BINARY_DIR}/generate
 add_library(pwmerge_merge
   src/bank.cpp
   src/core_space.cpp
+  src/knots_space.cpp
   src/operators.cpp
   src/methods.cpp
   src/nonlinear_operators.cpp

@@ -67,8 +67,9 @@ std::vector<ParameterInfo> build_parameters() {
             "Scale of the merged update: one value, a list 0.1,0.5,0.8 or a range 0.1:1.0:0.1 (one output per value in "
             "OUT/lambda-<value>/). The paper's validated values: 0.8 for ties, 0.3 for tsv, 0.4 for iso-cts"),
       other("weights", Type::kNumbers, nullptr, "Per-expert weights w1,w2,... in expert order (default all 1)"),
-      choice("space", {"core", "weight"},
-             "core: merge the Core Space cores (exact, fast); weight: merge the dense updates as the original papers do"),
+      choice("space", {"core", "weight", "knots"},
+             "core: merge the Core Space cores (exact, fast); weight: merge the dense updates as the original papers do; knots: "
+             "merge the KnOTS objects s V_t = U^T dW_t of one SVD of the concatenated updates (elementwise methods)"),
       number("density", 0.2, 0.0, true, 1.0, "fraction of entries kept (the keep probability for dare, della) per expert"),
       number("gamma", 0.01, 0.0, false, 1.0, "fraction of largest-magnitude outliers dropped per expert"),
       number("epsilon", 0.15, 0.0, true, 0.5, "half-width of the keep-probability window around density"),
@@ -98,6 +99,12 @@ MethodInfo static_method(std::string name, MergeMethod method, MatrixOperator ap
   m.reference = std::move(reference);
   m.method = method;
   m.apply = apply;
+  return m;
+}
+
+// An elementwise operator: also offered in the KnOTS space.
+MethodInfo elementwise(MethodInfo m) {
+  m.spaces.push_back("knots");
   return m;
 }
 
@@ -150,10 +157,10 @@ std::vector<MethodInfo> build_methods() {
   return {
       wa,
       ta,
-      static_method("ties", MergeMethod::kTIES, ties_operator,
-                    "trim each expert to its largest entries, elect a sign per entry, average the agreeing ones",
-                    {"lambda", "space", "density", "sign_method"},
-                    "TIES-Merging (Yadav et al., NeurIPS 2023); in Core Space as Panariello, Marczak et al. (NeurIPS 2025, arXiv 2509.17786)"),
+      elementwise(static_method(
+          "ties", MergeMethod::kTIES, ties_operator, "trim each expert to its largest entries, elect a sign per entry, average the agreeing ones",
+          {"lambda", "space", "density", "sign_method"},
+          "TIES-Merging (Yadav et al., NeurIPS 2023); in Core Space as Panariello, Marczak et al. (NeurIPS 2025, arXiv 2509.17786)")),
       static_method("iso-c", MergeMethod::kISOC, iso_c_operator, "isotropic merge: the spectrum of the summed update flattened to its mean",
                     {"lambda", "space"}, "No Task Left Behind: Isotropic Model Merging (Marczak et al., ICML 2025; danielm1405/iso-merging)"),
       static_method("iso-cts", MergeMethod::kISOCTS, iso_cts_operator,
@@ -161,43 +168,44 @@ std::vector<MethodInfo> build_methods() {
                     "No Task Left Behind: Isotropic Model Merging (Marczak et al., ICML 2025; danielm1405/iso-merging)"),
       static_method("tsv", MergeMethod::kTSV, tsv_operator, "task singular vectors: each expert's top singular triplets, decorrelated",
                     {"lambda", "space"}, "Task Singular Vectors (Gargiulo et al., CVPR 2025; TSVM_utils.py)"),
-      static_method("magnitude-prune", MergeMethod::kMagnitudePrune, magnitude_prune_operator,
-                    "keep each expert's floor(density N) largest-magnitude entries, then the weighted sum (no rescale)",
-                    {"lambda", "space", "density", "weights"}, "PEFT's magnitude_prune (huggingface/peft, src/peft/utils/merge_utils.py)"),
+      elementwise(static_method("magnitude-prune", MergeMethod::kMagnitudePrune, magnitude_prune_operator,
+                                "keep each expert's floor(density N) largest-magnitude entries, then the weighted sum (no rescale)",
+                                {"lambda", "space", "density", "weights"},
+                                "PEFT's magnitude_prune (huggingface/peft, src/peft/utils/merge_utils.py)")),
       randomised(with_defaults(
-          static_method("dare", MergeMethod::kDare, dare_operator,
+          elementwise(static_method("dare", MergeMethod::kDare, dare_operator,
                         "drop each entry with probability 1 - density, rescale survivors by 1/density, then the weighted sum",
                         {"lambda", "space", "density", "seed", "weights"},
-                        "DARE (Yu et al., ICML 2024; yule-BUAA/MergeLM); PEFT's dare_linear (src/peft/utils/merge_utils.py)"),
+                        "DARE (Yu et al., ICML 2024; yule-BUAA/MergeLM); PEFT's dare_linear (src/peft/utils/merge_utils.py)")),
           {{"density", 0.7}})),
       randomised(with_defaults(
-          static_method("dare-ties", MergeMethod::kDareTies, dare_ties_operator,
+          elementwise(static_method("dare-ties", MergeMethod::kDareTies, dare_ties_operator,
                         "DARE's drop and rescale in place of TIES's trim, then TIES's election and disjoint mean",
                         {"lambda", "space", "density", "sign_method", "seed", "weights"},
-                        "DARE (Yu et al., ICML 2024); PEFT's dare_ties (src/peft/utils/merge_utils.py)"),
+                        "DARE (Yu et al., ICML 2024); PEFT's dare_ties (src/peft/utils/merge_utils.py)")),
           {{"density", 0.7}})),
-      with_defaults(static_method("breadcrumbs", MergeMethod::kBreadcrumbs, breadcrumbs_operator,
+      with_defaults(elementwise(static_method("breadcrumbs", MergeMethod::kBreadcrumbs, breadcrumbs_operator,
                                   "drop each expert's largest-magnitude outliers (gamma) and its smallest entries, keep density, weighted sum",
                                   {"lambda", "space", "density", "gamma", "weights"},
-                                  "Model Breadcrumbs (Davari & Belilovsky, ECCV 2024); " + mergekit),
+                                  "Model Breadcrumbs (Davari & Belilovsky, ECCV 2024); " + mergekit)),
                     {{"density", nullptr}}),
-      with_defaults(static_method("breadcrumbs-ties", MergeMethod::kBreadcrumbsTies, breadcrumbs_ties_operator,
+      with_defaults(elementwise(static_method("breadcrumbs-ties", MergeMethod::kBreadcrumbsTies, breadcrumbs_ties_operator,
                                   "Breadcrumbs' band, then a sign elected from the weighted values and the agreeing ones summed",
                                   {"lambda", "space", "density", "gamma", "weights"},
-                                  "Model Breadcrumbs (Davari & Belilovsky, ECCV 2024); " + mergekit),
+                                  "Model Breadcrumbs (Davari & Belilovsky, ECCV 2024); " + mergekit)),
                     {{"density", nullptr}}),
       checked(randomised(with_defaults(
-                  static_method("della", MergeMethod::kDella, della_operator,
+                  elementwise(static_method("della", MergeMethod::kDella, della_operator,
                                 "keep each entry with a probability rising with its magnitude rank in its row, rescale by 1/p, weighted sum",
                                 {"lambda", "space", "density", "epsilon", "seed", "weights"},
-                                "DELLA-Merging (Deep et al., 2024; declare-lab/della); mergekit's della_linear"),
+                                "DELLA-Merging (Deep et al., 2024; declare-lab/della); mergekit's della_linear")),
                   {{"density", nullptr}})),
               della_check),
       checked(randomised(with_defaults(
-                  static_method("della-ties", MergeMethod::kDellaTies, della_ties_operator,
+                  elementwise(static_method("della-ties", MergeMethod::kDellaTies, della_ties_operator,
                                 "DELLA's drop, then a sign elected from the weighted values and the agreeing ones averaged by weight",
                                 {"lambda", "space", "density", "epsilon", "seed", "weights"},
-                                "DELLA-Merging (Deep et al., 2024; declare-lab/della); mergekit's della"),
+                                "DELLA-Merging (Deep et al., 2024; declare-lab/della); mergekit's della")),
                   {{"density", nullptr}})),
               della_check),
       static_method("cart", MergeMethod::kCart, cart_operator,

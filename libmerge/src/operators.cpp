@@ -38,7 +38,20 @@ std::optional<MergeMethod> parse_method(std::string_view name) {
 
 bool is_linear(MergeMethod method) { return method_info(method).linear; }
 
-const char* space_name(MergeSpace space) { return space == MergeSpace::kCore ? "core" : "weight"; }
+const char* space_name(MergeSpace space) {
+  switch (space) {
+    case MergeSpace::kCore: return "core";
+    case MergeSpace::kWeight: return "weight";
+    case MergeSpace::kKnots: return "knots";
+  }
+  return "?";
+}
+
+std::optional<MergeSpace> parse_space(std::string_view name) {
+  for (const MergeSpace s : {MergeSpace::kCore, MergeSpace::kWeight, MergeSpace::kKnots})
+    if (name == space_name(s)) return s;
+  return std::nullopt;
+}
 
 std::optional<double> MergeOptions::*numeric_option(std::string_view name) {
   if (name == "density") return &MergeOptions::density;
@@ -90,9 +103,11 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
   const MethodInfo& info = method_info(method);
   const std::string name = info.name;
   if (expert_count == 0) return fail("experts = 0: at least one expert is needed");
-  if (std::find(info.spaces.begin(), info.spaces.end(), space_name(space)) == info.spaces.end())
-    return fail(std::string("space ") + space_name(space) + " given with method " + name + ": " + name + " runs in " +
-                (info.spaces.size() == 1 ? info.spaces.front() + " space only" : "other spaces"));
+  if (std::find(info.spaces.begin(), info.spaces.end(), space_name(space)) == info.spaces.end()) {
+    std::string spaces;
+    for (const auto& sp : info.spaces) spaces += (spaces.empty() ? "" : ", ") + sp;
+    return fail(std::string("space ") + space_name(space) + " given with method " + name + ": " + name + " runs in " + spaces);
+  }
   for (const auto& p : merge_parameters())
     if (is_set(*this, p.name) && !info.takes(p.name))
       return fail(p.name + " given with method " + name + ": " + name + " takes no " + p.name);

@@ -49,7 +49,7 @@ template <typename Step>
 Sparsified sparsify_each(const OperatorInput& in, std::uint64_t seed, Step&& step) {
   Sparsified s;
   for (std::size_t t = 0; t < in.tensors.size(); ++t) {
-    const CounterStream stream(seed, in.module, in.experts[t], in.space == MergeSpace::kCore ? 0u : 1u);
+    const CounterStream stream(seed, in.module, in.experts[t], static_cast<std::uint32_t>(in.space));
     Eigen::Index kept = 0;
     s.tensors.push_back(step(in.tensors[t], stream, &kept));
     s.kept_fraction.push_back(static_cast<double>(kept) / static_cast<double>(in.tensors[t].size()));

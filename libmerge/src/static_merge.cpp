@@ -3,6 +3,7 @@
 #include <pwmerge/core_space.h>
 #include <pwmerge/counter_rng.h>
 #include <pwmerge/error.h>
+#include <pwmerge/knots_space.h>
 #include <pwmerge/methods.h>
 #include <pwmerge/nonlinear_operators.h>
 
@@ -28,7 +29,10 @@ class StaticMerge final : public Merge {
 
   ModuleUpdate update(const BankModule& module) const override;
   std::uint64_t rank(const BankModule& module) const override {
-    return is_linear(options_.method) ? weighted_factor_rank(module, coefficients_) : core_space_rank(module);
+    if (is_linear(options_.method)) return weighted_factor_rank(module, coefficients_);
+    // KnOTS objects are n wide: U Y has inner dimension k <= min(m, R), padded to that.
+    if (options_.space == MergeSpace::kKnots) return std::min<std::uint64_t>(module.total_rank(), module.rows);
+    return core_space_rank(module);
   }
   Json record() const override { return static_merge_record(bank_, options_); }
   bool dense_updates() const override { return options_.space == MergeSpace::kWeight && !is_linear(options_.method); }
@@ -59,6 +63,19 @@ ModuleUpdate StaticMerge::update(const BankModule& module) const {
   if (options_.space == MergeSpace::kCore) {
     const CoreSpace space = build_core_space(factors);
     out.low_rank = space.reconstruct_factors(apply_method(options_, space.cores, weights, experts, module.module, &out.diagnostics));
+    return out;
+  }
+  if (options_.space == MergeSpace::kKnots) {
+    const KnotsSpace knots = build_knots_space(build_core_space(factors));
+    const auto planned = static_cast<Eigen::Index>(rank(module));
+    if (knots.u.cols() == 0) {  // every update below the cut: nothing to merge
+      out.low_rank = {Eigen::MatrixXd::Zero(static_cast<Eigen::Index>(module.rows), planned),
+                      Eigen::MatrixXd::Zero(planned, static_cast<Eigen::Index>(module.cols))};
+      out.diagnostics = {{"knots_rank", 0}};
+      return out;
+    }
+    out.low_rank = knots.reconstruct_factors(apply_method(options_, knots.objects, weights, experts, module.module, &out.diagnostics), planned);
+    out.diagnostics["knots_rank"] = knots.u.cols();
     return out;
   }
   if (options_.method == MergeMethod::kTIES) {
@@ -169,8 +186,9 @@ MergeOptions merge_options_from_record(const InputJson& record, const std::strin
   if (!parsed) throw_error(ErrorCategory::kFormat, source, "merge.method '" + method + "' is not a static method pwmerge can re-run");
   o.method = *parsed;
   const std::string space = text("space");
-  if (space != "core" && space != "weight") throw_error(ErrorCategory::kFormat, source, "merge.space '" + space + "' is neither core nor weight");
-  o.space = space == "core" ? MergeSpace::kCore : MergeSpace::kWeight;
+  const auto parsed_space = parse_space(space);
+  if (!parsed_space) throw_error(ErrorCategory::kFormat, source, "merge.space '" + space + "' is not core, weight or knots");
+  o.space = *parsed_space;
   o.lambdas = {json_number(field("lambda"), source, "merge.lambda")};
   if (const InputJson& w = field("weights"); !w.is_null()) {
     if (!w.is_array()) throw_error(ErrorCategory::kFormat, source, "merge.weights must be null or a list of numbers");

@@ -76,6 +76,20 @@ TEST_P(RegistryMethods, CompilesVerifiesAndIsIndependentOfTheThreadCount) {
       EXPECT_EQ(run_cli("verify --base " + bank() + "/base " + out + "-checkpoint-1", &report), 0) << report;
     }
   }
+  // Every other space the method runs in, to a checkpoint.
+  for (const auto& space : m.spaces) {
+    if (space == "core") continue;
+    const std::string dest = out + "-" + space;
+    for (const char* threads : {"1", "2"}) {
+      std::string err;
+      ASSERT_EQ(run_cli(merge_cmd(m, dest + "-" + threads, "--base " + bank() + "/base --space " + space + " --threads " + threads), nullptr, &err), 0)
+          << m.name << " " << space << ": " << err;
+    }
+    expect_same_tree(dest + "-1", dest + "-2");
+    EXPECT_EQ(read_ordered_json_file(dest + "-1/pwmerge.json")["merge"]["space"], space);
+    std::string report;
+    EXPECT_EQ(run_cli("verify --base " + bank() + "/base " + dest + "-1", &report), 0) << report;
+  }
 }
 
 // Random methods: the seed and the generator are in the manifest, another seed gives other

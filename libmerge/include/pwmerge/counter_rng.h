@@ -9,7 +9,7 @@
 //   counter = {element index low 32 bits, element index high 32 bits, expert index, space}
 // where the element index is the row-major flat index into the matrix merged (a core M_t, or
 // dW_t in weight space), the expert index its position in the bank and space 0 for Core Space,
-// 1 for weight space. uniform() is the top 53 bits of the first two output words over 2^53:
+// 1 for weight space and 2 for the KnOTS space. uniform() is the top 53 bits of the first two output words over 2^53:
 // a double in [0, 1). The manifest records kCounterRngName with the seed.
 //
 // Contract: the same (seed, module, expert, space, element) gives the same number on any

@@ -43,7 +43,9 @@ enum class MergeMethod {
   kWA, kTA, kTIES, kISOC, kISOCTS, kTSV, kSSR, kMagnitudePrune,
   kDare, kDareTies, kBreadcrumbs, kBreadcrumbsTies, kDella, kDellaTies, kCart, kModelStock, kNuSlerp,
 };
-enum class MergeSpace { kCore, kWeight };
+// Where a nonlinear method merges: the Core Space cores, the dense updates, or the KnOTS objects
+// (knots_space.h). The value is also the space index random draws are keyed by (counter_rng.h).
+enum class MergeSpace { kCore = 0, kWeight = 1, kKnots = 2 };
 // How TIES elects a sign per entry: from the sum of the kept values (mass) or of their signs (count).
 enum class SignMethod { kMass, kCount };
 
@@ -53,6 +55,7 @@ const char* method_name(MergeMethod method);
 std::optional<MergeMethod> parse_method(std::string_view name);
 bool is_linear(MergeMethod method);
 const char* space_name(MergeSpace space);
+std::optional<MergeSpace> parse_space(std::string_view name);
 
 struct MergeOptions {
   MergeMethod method = MergeMethod::kWA;
