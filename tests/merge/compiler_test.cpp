@@ -226,5 +226,53 @@ TEST_F(CompilerTest, CheckpointOutputNeedsABase) {
   EXPECT_FALSE(options.is_valid(false, &error));
 }
 
+// A merge whose update of one module cannot get its memory, as a real one would on a machine
+// too small for it: std::bad_alloc names nothing, so the compiler must name the module.
+class OutOfMemoryMerge final : public Merge {
+ public:
+  explicit OutOfMemoryMerge(const Merge& inner) : inner_(inner) {}
+  ModuleUpdate update(const BankModule& module) const override {
+    if (module.module == "blk.v") throw std::bad_alloc();
+    return inner_.update(module);
+  }
+  Json record() const override { return inner_.record(); }
+
+ private:
+  const Merge& inner_;
+};
+
+TEST_F(CompilerTest, OutOfMemoryNamesTheModuleAndLeavesNothing) {
+  std::vector<PeftAdapter> adapters;
+  for (const auto& e : experts_) adapters.push_back(PeftAdapter::open(e));
+  const Checkpoint base = Checkpoint::open(base_dir_);
+  const ExpertBank bank = ExpertBank::build(std::move(adapters), &base);
+  const auto ta = make_static_merge(bank, MergeOptions{});
+  const OutOfMemoryMerge merge(*ta);
+  CompileRequest request;
+  request.bank = &bank;
+  request.base = &base;
+  request.profile = builtin_gr00t_n15_profile();
+  request.merge = &merge;
+  request.lambdas = {1.0};
+  for (const OutputFormat format : {OutputFormat::kCheckpoint, OutputFormat::kAdapter}) {
+    CompileOptions options;
+    options.out_dir = dir_ / (format == OutputFormat::kCheckpoint ? "oom-checkpoint" : "oom-adapter");
+    options.format = format;
+    try {
+      compile(request, options);
+      ADD_FAILURE() << "a module without memory compiled";
+    } catch (const Error& e) {
+      EXPECT_EQ(e.category(), ErrorCategory::kIo);
+      EXPECT_EQ(e.tensor(), "blk.v.weight");
+      // 12 x 16 weights as float: 768 bytes.
+      EXPECT_NE(std::string(e.what()).find("out of memory merging this module: its weights alone take 768 bytes"), std::string::npos)
+          << e.what();
+    }
+    EXPECT_FALSE(std::filesystem::exists(options.out_dir));
+    for (const auto& entry : std::filesystem::directory_iterator(dir_.path()))
+      EXPECT_EQ(entry.path().filename().string().find(".pwmerge-"), std::string::npos) << entry.path();  // no staging folder left
+  }
+}
+
 }  // namespace
 }  // namespace pwmerge::test
