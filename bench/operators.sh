@@ -42,7 +42,7 @@ for line in "${methods[@]}"; do
   bank=("${experts[@]}")
   [[ "$method" == nuslerp ]] && bank=("${two_experts[@]}")
   # shellcheck disable=SC2086
-  measure "static --method $method $extra -> adapter" "$pwmerge" static --method "$method" $extra "${bank[@]}" \
+  measure "static --method $method${extra:+ $extra} -> adapter" "$pwmerge" static --method "$method" $extra "${bank[@]}" \
     --format adapter --out "$work/$method" --threads "$threads" --json
   rm -rf "$work/$method"
 done

@@ -21,6 +21,7 @@ add_library(pwmerge_merge
   src/static_merge.cpp
   src/interface.cpp
   src/compiler.cpp
+  src/fold.cpp
   src/gemm.cpp
   src/verify.cpp
   src/recompute.cpp

@@ -405,3 +405,36 @@ const LoraModule* PeftAdapter::find(std::string_view module) const {
 }
 
 }  // namespace pwmerge
+
+namespace pwmerge {
+
+Json scale_one_adapter_config(std::vector<std::pair<std::string, std::int64_t>> module_ranks, bool fan_in_fan_out, const AdapterConfig& like) {
+  PWM_ASSERT(!module_ranks.empty());
+  std::map<std::int64_t, std::size_t> rank_votes;
+  for (const auto& [name, rank] : module_ranks) rank_votes[rank] += 1;
+  const std::int64_t r =
+      std::max_element(rank_votes.begin(), rank_votes.end(), [](const auto& a, const auto& b) { return a.second < b.second; })->first;
+  // Patterns as sorted maps: PEFT writes the config with sort_keys=True, and a sorted map
+  // inserts in O(log n) where an ordered one searches linearly.
+  InputJson rank_pattern = InputJson::object();
+  Json targets = Json::array();
+  std::sort(module_ranks.begin(), module_ranks.end());
+  for (const auto& [name, rank] : module_ranks) {
+    targets.push_back(name);
+    if (rank != r) {
+      std::string escaped;
+      for (char c : name) escaped += (c == '.' ? std::string("\\.") : std::string(1, c));
+      rank_pattern[escaped] = rank;
+    }
+  }
+  const Json alpha_pattern(rank_pattern);  // scale 1 everywhere: alpha = r per module too
+  return {{"alpha_pattern", alpha_pattern}, {"base_model_name_or_path", like.base_model_name_or_path},
+          {"bias", "none"}, {"fan_in_fan_out", fan_in_fan_out}, {"inference_mode", true}, {"init_lora_weights", true},
+          {"layers_pattern", nullptr}, {"layers_to_transform", nullptr}, {"lora_alpha", r}, {"lora_bias", false},
+          {"lora_dropout", 0.0}, {"modules_to_save", nullptr}, {"peft_type", "LORA"}, {"r", r},
+          {"rank_pattern", rank_pattern}, {"target_modules", targets},
+          {"task_type", like.task_type.empty() ? Json(nullptr) : Json(like.task_type)}, {"use_dora", false},
+          {"use_rslora", false}};
+}
+
+}  // namespace pwmerge

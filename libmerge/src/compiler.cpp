@@ -11,7 +11,7 @@
 #include <pwmerge/operators.h>
 #include <pwmerge/version.h>
 
-#include "finite.h"
+#include "fold.h"
 #include "gemm.h"
 #include "thread_pool.h"
 
@@ -31,8 +31,11 @@ namespace pwmerge {
 namespace fs = std::filesystem;
 namespace {
 
-using RowMajorF = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using RowMajorD = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using detail::Buffer;
+using detail::fold_into;
+using detail::read_weights;
+using detail::require_finite;
+using detail::RowMajorF;
 
 // sha256 of every listed file, from `known` (digests taken while writing, or of the identical
 // input a file was copied from) where possible, otherwise read in parallel on the pool.
@@ -68,74 +71,6 @@ Dtype resolve_dtype(OutputDtype requested, Dtype base) {
     case OutputDtype::kF16: return Dtype::kF16;
   }
   return base;
-}
-
-// A byte buffer that is not zero-filled on allocation: module-sized buffers are overwritten at
-// once, and zeroing them was a seventh of a compile's time.
-struct Buffer {
-  std::unique_ptr<std::byte[]> data;
-  std::size_t size = 0;
-  explicit Buffer(std::size_t n) : data(new std::byte[n]), size(n) {}
-  std::span<const std::byte> span() const { return {data.get(), size}; }
-};
-
-// W0 of one module decoded to float. Read, not mapped: one copy from the page cache instead
-// of a page fault per 4 KiB. Uninitialised storage: decoded into at once.
-std::unique_ptr<float[]> read_weights(const Checkpoint& base, const BankModule& module) {
-  const TensorLocation& where = base.at(module.base_tensor);
-  const TensorInfo& t = *where.tensor;
-  std::unique_ptr<float[]> w(new float[static_cast<std::size_t>(t.numel())]);
-  const Buffer raw(static_cast<std::size_t>(t.byte_size()));
-  base.shards()[where.shard].read_into(t, std::span<std::byte>(raw.data.get(), raw.size));
-  decode_to_float(t.dtype, raw.span(), std::span<float>(w.get(), static_cast<std::size_t>(t.numel())));
-  return w;
-}
-
-// A merged tensor with an infinite or NaN element (or one F16 cannot hold) is never written:
-// the error names the module, the first such element and the expert with the largest scale,
-// the usual cause (lora_alpha 1e300, --weights 1e308).
-void require_finite(const ExpertBank& bank, const BankModule& module, std::span<const float> values, Dtype out_dtype) {
-  constexpr float kF16Max = 65504.0f;
-  const bool f16 = out_dtype == Dtype::kF16;
-  if (detail::all_finite(values) && (!f16 || std::none_of(values.begin(), values.end(), [](float v) { return std::fabs(v) > kF16Max; })))
-    return;
-  std::size_t i = 0;
-  while (i < values.size() && std::isfinite(values[i]) && !(f16 && std::fabs(values[i]) > kF16Max)) ++i;
-  const ModuleEntry* largest = &module.entries.front();
-  for (const auto& e : module.entries)
-    if (std::fabs(e.scale) > std::fabs(largest->scale)) largest = &e;
-  const std::size_t cols = std::max<std::size_t>(1, values.size() / std::max<std::uint64_t>(1, module.rows));
-  const auto g = [](double x) {
-    char text[32];
-    std::snprintf(text, sizeof text, "%g", x);
-    return std::string(text);
-  };
-  throw Error(ErrorCategory::kNumeric, "", module.base_tensor, Error::kNoOffset,
-              "the merged tensor is " + std::string(std::isfinite(values[i]) ? "out of the F16 range" : "not finite") + " at element [" +
-                  std::to_string(i / cols) + ", " + std::to_string(i % cols) + "] (" + g(values[i]) +
-                  "); the experts' scales or weights are too large (the largest scale is expert '" + bank.experts()[largest->expert].name() +
-                  "': " + g(largest->scale) + ")");
-}
-
-// w += lambda dW in place (w is the module's m x n weight, row-major), then encoded in
-// `out_dtype`. `a` is the low-rank A factor already in float (shared by every lambda). The
-// experts' factors were checked finite when loaded; W0 is the base's own value.
-Buffer fold_into(std::span<float> w, const ExpertBank& bank, const BankModule& module, const ModuleUpdate& update, const RowMajorF& a, double lambda,
-                 Dtype out_dtype) {
-  const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
-  if (update.is_dense()) {
-    PWM_ASSERT(update.dense.rows() == m && update.dense.cols() == n);
-    Eigen::Map<RowMajorF>(w.data(), m, n) += (lambda * update.dense).cast<float>();
-  } else {
-    PWM_ASSERT(update.low_rank.b.rows() == m && a.cols() == n);
-    const RowMajorF b = (lambda * update.low_rank.b).cast<float>();
-    detail::gemm_accumulate_f32(static_cast<std::size_t>(m), static_cast<std::size_t>(n), static_cast<std::size_t>(b.cols()), b.data(),
-                                static_cast<std::size_t>(b.cols()), a.data(), static_cast<std::size_t>(n), w.data(), static_cast<std::size_t>(n));
-  }
-  require_finite(bank, module, w, out_dtype);
-  Buffer out(w.size() * (dtype_bits(out_dtype) / 8));
-  encode_from_float(out_dtype, w, std::span<std::byte>(out.data.get(), out.size));
-  return out;
 }
 
 // A matrix expression as row-major F32 bytes, cast element by element (no intermediate copy).
@@ -469,37 +404,9 @@ class Compilation {
       digests_[path_in(stage, variants_[v], std::string(kAdapterWeightsName))] = writers[v]->sha256();
     }
 
-    // Scale 1 everywhere: lora_alpha = r, and alpha_pattern = rank_pattern where ranks differ.
-    std::map<std::int64_t, std::size_t> rank_votes;
-    for (const auto& m : report_.modules) rank_votes[m.rank] += 1;
-    const std::int64_t r = std::max_element(rank_votes.begin(), rank_votes.end(), [](const auto& a, const auto& b) {
-                             return a.second < b.second;
-                           })->first;
-    // Patterns as sorted maps: PEFT writes the config with sort_keys=True, and a sorted map
-    // inserts in O(log n) where an ordered one searches linearly.
-    InputJson rank_pattern = InputJson::object();
-    Json targets = Json::array();
     std::vector<std::pair<std::string, std::int64_t>> ranks;
     for (const auto& m : report_.modules) ranks.emplace_back(m.module, m.rank);
-    std::sort(ranks.begin(), ranks.end());
-    for (const auto& [name, rank] : ranks) {
-      targets.push_back(name);
-      if (rank != r) {
-        std::string escaped;
-        for (char c : name) escaped += (c == '.' ? std::string("\\.") : std::string(1, c));
-        rank_pattern[escaped] = rank;
-      }
-    }
-    const Json alpha_pattern(rank_pattern);
-    const AdapterConfig& first = request_.bank->experts().front().config();
-    Json config = {
-        {"alpha_pattern", alpha_pattern}, {"base_model_name_or_path", first.base_model_name_or_path},
-        {"bias", "none"}, {"fan_in_fan_out", fifo}, {"inference_mode", true}, {"init_lora_weights", true},
-        {"layers_pattern", nullptr}, {"layers_to_transform", nullptr}, {"lora_alpha", r}, {"lora_bias", false},
-        {"lora_dropout", 0.0}, {"modules_to_save", nullptr}, {"peft_type", "LORA"}, {"r", r},
-        {"rank_pattern", rank_pattern}, {"target_modules", targets},
-        {"task_type", first.task_type.empty() ? Json(nullptr) : Json(first.task_type)}, {"use_dora", false},
-        {"use_rslora", false}};
+    const Json config = scale_one_adapter_config(std::move(ranks), fifo, request_.bank->experts().front().config());
     for (const auto& v : variants_) text(path_in(stage, v, std::string(kAdapterConfigName)), config.dump(2) + "\n");
   }
 

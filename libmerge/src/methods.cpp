@@ -266,8 +266,8 @@ bool MethodInfo::takes(std::string_view parameter) const {
 }
 
 Json MethodInfo::default_of(std::string_view parameter) const {
-  for (const auto& [name, value] : defaults)
-    if (name == parameter) return value;
+  for (const auto& [overridden, value] : defaults)
+    if (overridden == parameter) return value;
   return find_merge_parameter(parameter)->default_value;
 }
 

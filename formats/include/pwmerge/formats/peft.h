@@ -95,6 +95,13 @@ struct AdapterConfig {
 AdapterConfig parse_adapter_config(const Json& config, const std::string& source);
 AdapterConfig read_adapter_config(const std::string& path);
 
+// The adapter_config.json of an adapter whose factors are stored at scale 1 (a merged one):
+// r = lora_alpha = the most common rank (the lowest on equal counts), and rank_pattern =
+// alpha_pattern = an escaped whole-name pattern for each module of another rank; targets are
+// the module names, sorted; base_model_name_or_path and task_type are taken from `like`
+// (the first expert's config). parse_adapter_config() reads it back to these ranks, scale 1.
+Json scale_one_adapter_config(std::vector<std::pair<std::string, std::int64_t>> module_ranks, bool fan_in_fan_out, const AdapterConfig& like);
+
 struct LoraModule {
   std::string module;        // key without the PEFT prefix, e.g. action_head.model...attn1.to_k
   const TensorInfo* a = nullptr;  // [r, in]
