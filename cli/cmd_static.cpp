@@ -23,7 +23,7 @@ struct StaticArgs {
   BankArgs bank;
   OutputArgs output;
   std::string lambda = "1.0";
-  std::string space = "core";
+  std::optional<std::string> space;
   std::string weights;
   bool json = false;
   std::string calib;
@@ -37,7 +37,7 @@ int run_static(const StaticArgs& args) {
   Stopwatch clock;
   MergeOptions merge;
   merge.method = *parse_method(args.method);
-  merge.space = *parse_space(args.space);  // one of the registry's choices (checked by CLI11)
+  if (args.space) merge.space = *parse_space(*args.space);  // one of the registry's choices (checked by CLI11)
   merge.lambdas = parse_lambda_list(args.lambda, "--lambda");
   for (const auto& [name, value] : args.numbers) merge.*numeric_option(name) = value;
   if (args.sign_method) merge.sign_method = *args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;
@@ -71,7 +71,7 @@ int run_static(const StaticArgs& args) {
                              {"kind", calibration_kind_name(kind)},
                              {"sha256", sha256_file(args.calib)}});
   } else {
-    method = make_static_merge(bank, merge);
+    method = make_static_merge(bank, merge, in.base_ptr());
   }
   request.merge = method.get();
   request.lambdas = merge.lambdas;
@@ -127,8 +127,8 @@ Command add_static(CLI::App& app) {
       ->check(CLI::IsMember(merge_method_names("static")))->capture_default_str();
   cmd->add_option("--calib", args->calib,
                   "ssr: calibration file, raw inputs (calib.<module>.<expert>) or statistics from `pwmerge calib reduce`");
-  cmd->add_option("--space", args->space, parameter_help("space"))
-      ->check(CLI::IsMember(find_merge_parameter("space")->choices))->capture_default_str();
+  cmd->add_option("--space", args->space, parameter_help("space") + "; " + default_help("space", "static"))
+      ->check(CLI::IsMember(find_merge_parameter("space")->choices));
   // One flag per parameter the static methods take. Ranges, defaults per method and whether the
   // method takes the parameter at all are checked by the library against the registry (one
   // message, naming the flag).

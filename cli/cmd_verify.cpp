@@ -48,7 +48,7 @@ void recompute(const BankArgs& bank_args, const std::string& calib, const std::s
     merge = make_ssr_merge(bank, stats, options, Json(recorded));
     request.other_inputs.push_back(calib);
   } else {
-    merge = make_static_merge(bank, options);
+    merge = make_static_merge(bank, options, in.base_ptr());
   }
   request.merge = merge.get();
   log_line("recomputing the " + method + " merge of " + std::to_string(bank.size()) + " experts to compare with " + merged);

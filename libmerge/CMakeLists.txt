@@ -16,6 +16,7 @@ add_library(pwmerge_merge
   src/cart.cpp
   src/model_stock.cpp
   src/nuslerp.cpp
+  src/slerp.cpp
   src/sparse_matrix.cpp
   src/sparse_ties.cpp
   src/static_merge.cpp

@@ -10,6 +10,7 @@
 #include <pwmerge/nonlinear_operators.h>
 #include <pwmerge/nuslerp.h>
 #include <pwmerge/router.h>
+#include <pwmerge/slerp.h>
 
 #include <algorithm>
 #include <charconv>
@@ -131,6 +132,17 @@ std::string experts_check(std::size_t expert_count, std::size_t minimum, std::si
          (minimum == maximum ? std::to_string(minimum) : "at least " + std::to_string(minimum));
 }
 
+MethodInfo slerp_method() {
+  MethodInfo m = checked(with_defaults(static_method("slerp", MergeMethod::kSlerp, slerp_operator,
+                                                     "spherical interpolation of two experts' full weights W0 + dW_t at position t (needs --base)",
+                                                     {"lambda", "space", "t"}, "arcee-ai/mergekit merge_methods/slerp.py"),
+                                       {{"space", "weight"}}),
+                         [](const MergeOptions&, std::size_t k) { return experts_check(k, 2, 2, "slerp"); });
+  m.spaces = {"weight"};
+  m.needs_base = true;
+  return m;
+}
+
 std::vector<MethodInfo> build_methods() {
   MethodInfo wa = static_method("wa", MergeMethod::kWA, nullptr,
                                 "weighted average: lambda sum_t w_t dW_t / sum_t w_t (the mean when all weights are 1)", {"lambda", "weights"},
@@ -220,6 +232,7 @@ std::vector<MethodInfo> build_methods() {
                             "spherical interpolation of two experts' updates at position t", {"lambda", "space", "t"},
                             "arcee-ai/mergekit merge_methods/nuslerp.py (task-vector SLERP)"),
               [](const MergeOptions&, std::size_t k) { return experts_check(k, 2, 2, "nuslerp"); }),
+      slerp_method(),
       ssr,
       routed,
   };
@@ -281,7 +294,7 @@ Json MethodInfo::to_json() const {
   return {{"name", name},          {"summary", summary},
           {"command", command},    {"parameters", params},
           {"spaces", spaces},      {"linear", linear},
-          {"needs_calibration", needs_calibration}, {"needs_context", needs_context},
+          {"needs_calibration", needs_calibration}, {"needs_context", needs_context}, {"needs_base", needs_base},
           {"random", random},      {"reference", reference}};
 }
 

@@ -90,6 +90,7 @@ MergeOptions MergeOptions::resolved() const {
   MergeOptions o = *this;
   for (const auto& name : info.parameters)
     if (!is_set(o, name)) set_default(o, name, info.default_of(name));
+  if (!o.space) o.space = info.takes("space") ? *parse_space(info.default_of("space").get<std::string>()) : MergeSpace::kCore;
   return o;
 }
 
@@ -103,10 +104,11 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
   const MethodInfo& info = method_info(method);
   const std::string name = info.name;
   if (expert_count == 0) return fail("experts = 0: at least one expert is needed");
-  if (std::find(info.spaces.begin(), info.spaces.end(), space_name(space)) == info.spaces.end()) {
+  const MergeSpace chosen = resolved().space.value();
+  if (std::find(info.spaces.begin(), info.spaces.end(), space_name(chosen)) == info.spaces.end()) {
     std::string spaces;
     for (const auto& sp : info.spaces) spaces += (spaces.empty() ? "" : ", ") + sp;
-    return fail(std::string("space ") + space_name(space) + " given with method " + name + ": " + name + " runs in " + spaces);
+    return fail(std::string("space ") + space_name(chosen) + " given with method " + name + ": " + name + " runs in " + spaces);
   }
   for (const auto& p : merge_parameters())
     if (is_set(*this, p.name) && !info.takes(p.name))

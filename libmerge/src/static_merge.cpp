@@ -7,6 +7,7 @@
 #include <pwmerge/methods.h>
 #include <pwmerge/nonlinear_operators.h>
 
+#include "fold.h"
 #include "gemm.h"
 #include "sparse_ties.h"
 
@@ -16,16 +17,17 @@ namespace {
 // A nonlinear method's operator (its registry entry's) on the matrices of the experts that
 // adapt a module; `weights` and `experts` are those experts' coefficients and bank indices.
 Eigen::MatrixXd apply_method(const MergeOptions& resolved, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights,
-                             const std::vector<std::size_t>& experts, std::string_view module, Json* diagnostics) {
+                             const std::vector<std::size_t>& experts, std::string_view module, Json* diagnostics,
+                             const Eigen::MatrixXd* base_weight = nullptr) {
   const MethodInfo& info = method_info(resolved.method);
   PWM_ASSERT(info.apply != nullptr);
-  return info.apply(OperatorInput{tensors, weights, experts, module, resolved.space}, resolved, diagnostics);
+  return info.apply(OperatorInput{tensors, weights, experts, module, *resolved.space, base_weight}, resolved, diagnostics);
 }
 
 class StaticMerge final : public Merge {
  public:
-  StaticMerge(const ExpertBank& bank, const MergeOptions& options)
-      : bank_(bank), options_(options.resolved()), coefficients_(expert_coefficients(options, bank.size())) {}
+  StaticMerge(const ExpertBank& bank, const MergeOptions& options, const Checkpoint* base)
+      : bank_(bank), base_(base), options_(options.resolved()), coefficients_(expert_coefficients(options, bank.size())) {}
 
   ModuleUpdate update(const BankModule& module) const override;
   std::uint64_t rank(const BankModule& module) const override {
@@ -39,6 +41,7 @@ class StaticMerge final : public Merge {
 
  private:
   const ExpertBank& bank_;
+  const Checkpoint* base_;      // for methods that need the base weights (slerp); else may be null
   const MergeOptions options_;  // resolved: every parameter of the method set
   const std::vector<double> coefficients_;
 };
@@ -87,7 +90,12 @@ ModuleUpdate StaticMerge::update(const BankModule& module) const {
   std::vector<Eigen::MatrixXd> dense;
   for (const auto& f : factors) dense.push_back(f.b * f.a);
   factors.clear();
-  out.dense = apply_method(options_, dense, weights, experts, module.module, &out.diagnostics);
+  Eigen::MatrixXd w0;
+  if (method_info(options_.method).needs_base) {
+    const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
+    w0 = Eigen::Map<const detail::RowMajorF>(detail::read_weights(*base_, module).get(), m, n).cast<double>();
+  }
+  out.dense = apply_method(options_, dense, weights, experts, module.module, &out.diagnostics, w0.size() ? &w0 : nullptr);
   return out;
 }
 
@@ -103,13 +111,16 @@ Eigen::MatrixXd merge_matrices(const MergeOptions& options, const std::vector<Ei
   return apply_method(options.resolved(), tensors, weights, experts, module, diagnostics);
 }
 
-std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOptions& options) {
+std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOptions& options, const Checkpoint* base) {
   std::string error;
   if (!options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
   if (options.method == MergeMethod::kSSR)
     throw_error(ErrorCategory::kUsage, "", "method ssr needs calibration statistics (--calib FILE): use make_ssr_merge()");
+  if (method_info(options.method).needs_base && !base)
+    throw_error(ErrorCategory::kUsage, "", std::string("method ") + method_name(options.method) +
+                                                " interpolates the full weights, W0 + dW: it needs the base checkpoint (--base)");
   detail::use_single_threaded_blas();
-  return std::make_unique<StaticMerge>(bank, options);
+  return std::make_unique<StaticMerge>(bank, options, base);
 }
 
 std::uint64_t core_space_rank(const BankModule& module) {
@@ -158,7 +169,7 @@ Json static_merge_record(const ExpertBank& bank, const MergeOptions& options) {
   Json experts = Json::array();
   for (const auto& e : bank.experts()) experts.push_back(e.name());
   const MergeOptions o = options.resolved();
-  Json record = {{"method", method_name(o.method)}, {"space", space_name(o.space)}, {"experts", experts}};
+  Json record = {{"method", method_name(o.method)}, {"space", space_name(*o.space)}, {"experts", experts}};
   record["weights"] = o.weights.empty() ? Json(nullptr) : Json(o.weights);
   // Then the method's own parameters, as its registry entry lists them (lambda is recorded
   // per output, space and weights above), each as used: given or the method's default.

@@ -62,7 +62,9 @@ TEST_P(RegistryMethods, CompilesVerifiesAndIsIndependentOfTheThreadCount) {
   const MethodInfo& m = *find_merge_method(GetParam());
   const std::string out = *dir_ / m.name;
   for (const std::string format : {"checkpoint", "adapter"}) {
-    const std::string base = format == "checkpoint" ? "--base " + bank() + "/base " : "";
+    // slerp needs the base for either format; a dense (weight-space) update needs a rank to be an adapter.
+    std::string base = format == "checkpoint" || m.needs_base ? "--base " + bank() + "/base " : "";
+    if (format == "adapter" && m.default_of("space") == "weight") base += "--out-rank 4 ";
     for (const char* threads : {"1", "2"}) {
       std::string err;
       ASSERT_EQ(run_cli(merge_cmd(m, out + "-" + format + "-" + threads, base + "--format " + format + " --threads " + threads), nullptr, &err), 0)

@@ -53,6 +53,7 @@ struct MethodInfo {
   bool linear = false;                   // exact in every space, written as stacked factors
   bool needs_calibration = false;
   bool needs_context = false;
+  bool needs_base = false;               // the dense base weights (slerp): make_static_merge needs the checkpoint
   bool random = false;
   std::string reference;                 // paper and official code
   std::optional<MergeMethod> method;     // none for the routed context-guided merge

@@ -7,8 +7,8 @@
 // in double — mergekit's nuslerp with a base model and nuslerp_flatten (the whole module one
 // vector), which needs no base weights. Only Frobenius quantities enter, so Core Space equals
 // weight space exactly. t defaults to 0.5; mergekit derives it from two weights as w_1/(w_0+w_1),
-// which --t replaces. Its row and column modes (not Core-Space expressible) are not offered, nor
-// is full-weight `slerp`, which needs the dense base. Refused, naming the module: a bank of other
+// which --t replaces. Its row and column modes (not Core-Space expressible) are not offered;
+// full-weight `slerp`, which needs the dense base, is slerp.h. Refused, naming the module: a bank of other
 // than two experts, a module only one of them adapts, a zero update (no direction).
 // Reference: arcee-ai/mergekit mergekit/merge_methods/nuslerp.py.
 //

@@ -9,7 +9,7 @@
 //   della, della-ties                  della.h       (random: --seed)
 //   cart                               cart.h
 //   model-stock                        model_stock.h
-//   nuslerp                            nuslerp.h
+//   nuslerp, slerp                     nuslerp.h, slerp.h
 //   ssr      dW = lambda * B_c R A_c, R = Q_bar (G_bar + ridge I)^-1 from calibration data (ssr.h)
 // Each nonlinear operator takes the K matrices of one module: the Core Space cores M_t by
 // default (space = core), or the dense updates dW_t with space = weight, which is what the
@@ -41,7 +41,7 @@ namespace pwmerge {
 
 enum class MergeMethod {
   kWA, kTA, kTIES, kISOC, kISOCTS, kTSV, kSSR, kMagnitudePrune,
-  kDare, kDareTies, kBreadcrumbs, kBreadcrumbsTies, kDella, kDellaTies, kCart, kModelStock, kNuSlerp,
+  kDare, kDareTies, kBreadcrumbs, kBreadcrumbsTies, kDella, kDellaTies, kCart, kModelStock, kNuSlerp, kSlerp,
 };
 // Where a nonlinear method merges: the Core Space cores, the dense updates, or the KnOTS objects
 // (knots_space.h). The value is also the space index random draws are keyed by (counter_rng.h).
@@ -59,7 +59,8 @@ std::optional<MergeSpace> parse_space(std::string_view name);
 
 struct MergeOptions {
   MergeMethod method = MergeMethod::kWA;
-  MergeSpace space = MergeSpace::kCore;  // must be one of the method's spaces
+  // One of the method's spaces; unset = its default (core, except slerp: weight).
+  std::optional<MergeSpace> space;
   // Scales of the merged update; one output per value. The paper's validated choices are 0.8
   // (TIES), 0.3 (TSV) and 0.4 (ISO-CTS); the default is 1.0 for every method.
   std::vector<double> lambdas = {1.0};
@@ -104,6 +105,9 @@ struct OperatorInput {
   const std::vector<std::size_t>& experts;
   std::string_view module;
   MergeSpace space = MergeSpace::kCore;
+  // The module's base weight W0 (m x n, as stored), for methods whose registry entry says
+  // needs_base (slerp); null otherwise.
+  const Eigen::MatrixXd* base_weight = nullptr;
 };
 // A nonlinear method's operator: the merged matrix before lambda, its diagnostics in `diagnostics`
 // (a JSON object, filled when not null). `options` are resolved and valid; a module the operator

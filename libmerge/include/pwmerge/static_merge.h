@@ -22,7 +22,9 @@ namespace pwmerge {
 
 // Linear methods plan the summed ranks of the experts with a nonzero weight (zero-weight
 // experts are left out); the others the Core Space rank.
-std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOptions& options);
+// `base` is read by the methods that need the dense base weights (registry: needs_base, slerp;
+// kUsage without it) and must be the checkpoint the bank was built with.
+std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOptions& options, const Checkpoint* base = nullptr);
 
 // A nonlinear method's operator applied to K matrices of one shape (cores or dense updates,
 // as options.space says), `weights` one coefficient per matrix (used by the methods that take
