@@ -13,16 +13,7 @@ Eigen::MatrixXd dare_drop(const Eigen::MatrixXd& x, double density, const Counte
     if (kept) *kept = x.size();
     return x;
   }
-  Eigen::MatrixXd out = Eigen::MatrixXd::Zero(x.rows(), x.cols());
-  Eigen::Index count = 0;
-  for (Eigen::Index i = 0; i < x.rows(); ++i)
-    for (Eigen::Index j = 0; j < x.cols(); ++j)
-      if (stream.uniform(static_cast<std::uint64_t>(i * x.cols() + j)) < density) {
-        out(i, j) = x(i, j) / density;
-        ++count;
-      }
-  if (kept) *kept = count;
-  return out;
+  return keep_with_probability(x, stream, [density](Eigen::Index, Eigen::Index) { return density; }, kept);
 }
 
 namespace {

@@ -49,16 +49,7 @@ Eigen::MatrixXd della_drop(const Eigen::MatrixXd& x, double density, double epsi
     return x;
   }
   const Eigen::MatrixXd p = della_keep_probabilities(x, density, epsilon);
-  Eigen::MatrixXd out = Eigen::MatrixXd::Zero(x.rows(), x.cols());
-  Eigen::Index count = 0;
-  for (Eigen::Index i = 0; i < x.rows(); ++i)
-    for (Eigen::Index j = 0; j < x.cols(); ++j)
-      if (stream.uniform(static_cast<std::uint64_t>(i * x.cols() + j)) < p(i, j)) {
-        out(i, j) = x(i, j) / p(i, j);
-        ++count;
-      }
-  if (kept) *kept = count;
-  return out;
+  return keep_with_probability(x, stream, [&p](Eigen::Index i, Eigen::Index j) { return p(i, j); }, kept);
 }
 
 namespace {

@@ -43,6 +43,24 @@ struct Sparsified {
   }
 };
 
+// Entry (i, j) of x kept iff stream.uniform(i * cols + j) < p(i, j) and rescaled by 1 / p(i, j),
+// the rest 0: the random drop of dare (p = density) and della (p by magnitude rank).
+template <typename Probability>
+Eigen::MatrixXd keep_with_probability(const Eigen::MatrixXd& x, const CounterStream& stream, Probability&& p, Eigen::Index* kept) {
+  Eigen::MatrixXd out = Eigen::MatrixXd::Zero(x.rows(), x.cols());
+  Eigen::Index count = 0;
+  for (Eigen::Index i = 0; i < x.rows(); ++i)
+    for (Eigen::Index j = 0; j < x.cols(); ++j) {
+      const double keep = p(i, j);
+      if (stream.uniform(static_cast<std::uint64_t>(i * x.cols() + j)) < keep) {
+        out(i, j) = x(i, j) / keep;
+        ++count;
+      }
+    }
+  if (kept) *kept = count;
+  return out;
+}
+
 // `step(X_t, stream_t, &kept)` for every matrix of `in`, each with the counter stream of its
 // (seed, module, expert, space) (counter_rng.h; deterministic steps ignore it).
 template <typename Step>

@@ -54,4 +54,15 @@ std::string tiny_metadata(double q99) {
   return Json{{"new_embodiment", entry}}.dump(4);
 }
 
+ExpertBank one_module_bank(const std::string& dir, int experts, std::uint64_t seed) {
+  std::vector<PeftAdapter> adapters;
+  for (int t = 0; t < experts; ++t) {
+    ExpertSpec e{"e" + std::to_string(t), lora_config(3, 6, {"q"}), {}, tiny_metadata()};
+    const auto s = seed + static_cast<std::uint64_t>(t);
+    e.factors["blk.q"] = {random_matrix(3, 14, s), random_matrix(12, 3, s + 10)};
+    adapters.push_back(PeftAdapter::open(write_expert(dir + "/experts", e)));
+  }
+  return ExpertBank::build(std::move(adapters), nullptr);
+}
+
 }  // namespace pwmerge::test

@@ -3,6 +3,7 @@
 
 #include "util/test_util.h"
 
+#include <pwmerge/bank.h>
 #include <pwmerge/formats/json.h>
 
 #include <Eigen/Dense>
@@ -36,6 +37,10 @@ struct BaseSpec {
 std::string write_base(const std::string& folder, const BaseSpec& spec);
 
 std::string tiny_metadata(double q99 = 1.0);
+
+// `experts` experts e0, e1, ... in DIR/experts, each adapting one module "blk.q" (12 x 14) at
+// rank 3 (lora_alpha 6) with random factors seeded from `seed`; no base.
+ExpertBank one_module_bank(const std::string& dir, int experts, std::uint64_t seed = 10);
 
 // A matrix written row by row: mat({{1, 2}, {3, 4}}).
 inline Eigen::MatrixXd mat(std::initializer_list<std::initializer_list<double>> rows) {

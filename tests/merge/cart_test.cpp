@@ -38,13 +38,7 @@ TEST(Cart, ReducesToTheAverage) {
 
 TEST(Cart, CoreSpaceEqualsWeightSpaceForTheSameRank) {
   TempDir dir;
-  std::vector<PeftAdapter> adapters;
-  for (int t = 0; t < 3; ++t) {
-    ExpertSpec e{"e" + std::to_string(t), lora_config(3, 6, {"q"}), {}, tiny_metadata()};
-    e.factors["blk.q"] = {random_matrix(3, 14, 10 + t), random_matrix(12, 3, 20 + t)};
-    adapters.push_back(PeftAdapter::open(write_expert(dir / "experts", e)));
-  }
-  const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
+  const ExpertBank bank = one_module_bank(dir.path(), 3, 10);
   const BankModule& m = bank.modules().front();
   // R = 9 and min(m, n) = 12: rank fraction 0.05 gives k = 1 in both spaces.
   MergeOptions o;

@@ -53,13 +53,7 @@ TEST(KnotsSpace, FactorRouteEqualsTheDenseSvdOfTheConcatenatedUpdates) {
 
 TEST(KnotsSpace, ThroughTheBankDensityOneIsTaskArithmetic) {
   TempDir dir;
-  std::vector<PeftAdapter> adapters;
-  for (int t = 0; t < 3; ++t) {
-    ExpertSpec e{"e" + std::to_string(t), lora_config(3, 6, {"q"}), {}, tiny_metadata()};
-    e.factors["blk.q"] = {random_matrix(3, 14, 10 + t), random_matrix(12, 3, 20 + t)};
-    adapters.push_back(PeftAdapter::open(write_expert(dir / "experts", e)));
-  }
-  const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
+  const ExpertBank bank = one_module_bank(dir.path(), 3, 10);
   const BankModule& m = bank.modules().front();
   MergeOptions ta;
   ta.method = MergeMethod::kTA;

@@ -81,13 +81,7 @@ class FrobeniusMethods : public ::testing::TestWithParam<MergeMethod> {};
 
 TEST_P(FrobeniusMethods, CoreSpaceEqualsWeightSpace) {
   TempDir dir;
-  std::vector<PeftAdapter> adapters;
-  for (int t = 0; t < 2; ++t) {
-    ExpertSpec e{"e" + std::to_string(t), lora_config(3, 6, {"q"}), {}, tiny_metadata()};
-    e.factors["blk.q"] = {random_matrix(3, 14, 30 + t), random_matrix(12, 3, 40 + t)};
-    adapters.push_back(PeftAdapter::open(write_expert(dir / "experts", e)));
-  }
-  const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
+  const ExpertBank bank = one_module_bank(dir.path(), 2, 30);
   const BankModule& m = bank.modules().front();
   MergeOptions o;
   o.method = GetParam();
