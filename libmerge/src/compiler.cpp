@@ -13,6 +13,7 @@
 
 #include "fold.h"
 #include "gemm.h"
+#include "lookahead.h"
 #include "thread_pool.h"
 
 #include <algorithm>
@@ -288,22 +289,18 @@ class Compilation {
       metadata["format"] = "pt";
       std::vector<std::unique_ptr<SafetensorsWriter>> writers;
       for (const auto& v : variants_) writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, shard_name), plans, metadata));
-      // A bounded window of modules in flight ahead of the writers.
-      std::vector<std::future<ModuleResult>> futures(plans.size());
-      std::size_t next = 0, in_flight = 0;
+      // The merged tensors in file order, computed a bounded window ahead of the writers.
+      std::vector<std::size_t> jobs;
+      for (std::size_t i = 0; i < plans.size(); ++i)
+        if (merged[i]) jobs.push_back(i);
+      detail::Lookahead<ModuleResult> ahead(pool_, jobs.size(), window_,
+                                            [&](std::size_t k) { return fold_all(*merged[jobs[k]], plans[jobs[k]].dtype); });
+      std::size_t next_job = 0;
       for (std::size_t i = 0; i < plans.size(); ++i) {
-        for (; next < plans.size() && in_flight < window_; ++next) {
-          if (!merged[next]) continue;
-          const BankModule* module = merged[next];
-          const Dtype dtype = plans[next].dtype;
-          futures[next] = pool_.submit([this, module, dtype] { return fold_all(*module, dtype); });
-          ++in_flight;
-        }
         throw_if_cancelled();
         const TensorInfo& t = shard.tensors()[i];
         if (merged[i]) {
-          ModuleResult result = futures[i].get();
-          --in_flight;
+          ModuleResult result = ahead.take(next_job++);
           for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(t.name, result.tensors[v].span());
           report_.merged_tensors += 1;
           report_.modules.push_back(std::move(result.report));
@@ -371,33 +368,36 @@ class Compilation {
     std::vector<std::unique_ptr<SafetensorsWriter>> writers;
     for (const auto& v : variants_)
       writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, std::string(kAdapterWeightsName)), plans));
-    std::vector<std::shared_future<ModuleResult>> futures(modules.size());
-    std::vector<int> remaining(modules.size(), 2);
-    // Modules in the order the writers first need them; the pool works a window ahead.
-    std::vector<std::size_t> order, position(modules.size(), modules.size());
+    // Modules in the order the writers first need them, computed a bounded window ahead; a
+    // result is held from its first tensor (A or B) until its second is written.
+    std::vector<std::size_t> order;
+    std::vector<bool> ordered(modules.size(), false);
     for (const auto& p : plans) {
       const std::size_t mi = tensor_to_module.at(p.name).first;
-      if (position[mi] == modules.size()) {
-        position[mi] = order.size();
+      if (!ordered[mi]) {
+        ordered[mi] = true;
         order.push_back(mi);
       }
     }
-    std::size_t submitted = 0;
+    detail::Lookahead<ModuleResult> ahead(pool_, order.size(), window_, [&](std::size_t k) { return factors_all(modules[order[k]]); });
+    std::map<std::size_t, ModuleResult> held;  // module -> its result, until both tensors are written
+    std::size_t next_job = 0;
     for (const auto& p : plans) {
       throw_if_cancelled();
       const auto [mi, is_a] = tensor_to_module.at(p.name);
-      for (; submitted < order.size() && submitted <= position[mi] + window_; ++submitted) {
-        const BankModule* module = &modules[order[submitted]];
-        futures[order[submitted]] = pool_.submit([this, module] { return factors_all(*module); }).share();
+      auto it = held.find(mi);
+      const bool first_tensor = it == held.end();
+      if (first_tensor) {
+        PWM_ASSERT(order[next_job] == mi);
+        it = held.emplace(mi, ahead.take(next_job++)).first;
       }
-      const ModuleResult& r = futures[mi].get();
+      const ModuleResult& r = it->second;
       for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(p.name, is_a ? r.factors[v].first : r.factors[v].second);
-      if (--remaining[mi] == 0) {
-        report_.modules.push_back(r.report);
-        report_.merged_tensors += 1;
-        futures[mi] = {};
-        tick();
-      }
+      if (first_tensor) continue;
+      report_.modules.push_back(r.report);
+      report_.merged_tensors += 1;
+      held.erase(it);
+      tick();
     }
     for (std::size_t v = 0; v < writers.size(); ++v) {
       writers[v]->finish();
