@@ -557,7 +557,6 @@ class Compilation {
         {"outputs", output_files},
         {"modules", modules}};
     if (options_.out_rank) out.manifest["out_rank"] = *options_.out_rank;  // verify --recompute needs it
-    if (options_.out_rank) out.manifest["out_rank"] = *options_.out_rank;
     write_text_file(path_in(stage, v, std::string(kManifestName)), out.manifest.dump(2) + "\n");
     return out;
   }
