@@ -15,6 +15,18 @@ for target in safetensors adapter_config; do
   echo "== fuzz_$target: $runs runs (new inputs in $scratch, crashes in $artifacts)"
   "$root/build-fuzz/tests/fuzz/fuzz_$target" -runs="$runs" -print_final_stats=1 -artifact_prefix="$artifacts/" \
     "$scratch" "$root/tests/fuzz/corpus/$target" 2>&1 | grep -E "^(#[0-9]+ +DONE|stat::number_of_executed_units|stat::peak_rss_mb|==[0-9]+==ERROR|SUMMARY)" || true
+  # libFuzzer also saves inputs that took longer than 10 s; on a loaded machine that can be
+  # scheduling alone, so each is timed again on its own: a finding if it still takes over 1 s.
+  for unit in "$artifacts"/slow-unit-*; do
+    [[ -e "$unit" ]] || continue
+    ms=$("$root/build-fuzz/tests/fuzz/fuzz_$target" "$unit" 2>&1 | sed -n 's/^Executed .* in \([0-9]*\) ms$/\1/p')
+    echo "slow unit $(basename "$unit"), run again alone: ${ms:-?} ms"
+    if [[ -z "$ms" ]] || (( ms > 1000 )); then
+      echo "FINDING: $unit" >&2
+      exit 1
+    fi
+    rm "$unit"
+  done
   if compgen -G "$artifacts/*" >/dev/null; then
     echo "FINDING: $(ls "$artifacts")" >&2
     exit 1
