@@ -29,7 +29,7 @@ struct StaticArgs {
   std::string calib;
   // The methods' own parameters, one flag each, from the registry; unset = the method's default.
   std::map<std::string, std::optional<double>> numbers;
-  std::optional<std::string> sign_method;
+  std::map<std::string, std::optional<std::string>> choices;
   std::optional<std::uint64_t> seed;
 };
 
@@ -40,7 +40,8 @@ int run_static(const StaticArgs& args) {
   if (args.space) merge.space = *parse_space(*args.space);  // one of the registry's choices (checked by CLI11)
   merge.lambdas = parse_lambda_list(args.lambda, "--lambda");
   for (const auto& [name, value] : args.numbers) merge.*numeric_option(name) = value;
-  if (args.sign_method) merge.sign_method = *args.sign_method == "count" ? SignMethod::kCount : SignMethod::kMass;
+  for (const auto& [name, value] : args.choices)
+    if (value) PWM_ASSERT(set_choice(merge, name, *value));  // CLI11 checked it is one of the choices
   merge.seed = args.seed;
   if (merge.method == MergeMethod::kSSR && args.calib.empty()) throw UsageError("--method ssr needs calibration data: --calib FILE");
   if (merge.method != MergeMethod::kSSR && !args.calib.empty()) throw UsageError("--calib applies to --method ssr only");
@@ -137,9 +138,12 @@ Command add_static(CLI::App& app) {
     const std::string help = parameter_help(p.name) + "; " + default_help(p.name, "static");
     if (p.type == ParameterInfo::Type::kNumber) cmd->add_option(p.flag(), args->numbers[p.name], help);
     else if (p.type == ParameterInfo::Type::kInteger) cmd->add_option(p.flag(), args->seed, help);
-    else cmd->add_option(p.flag(), args->sign_method, help)->check(CLI::IsMember(p.choices));
+    else cmd->add_option(p.flag(), args->choices[p.name], help)->check(CLI::IsMember(p.choices));
     PWM_ASSERT(p.type != ParameterInfo::Type::kInteger || p.name == "seed");
-    PWM_ASSERT(p.type != ParameterInfo::Type::kChoice || p.name == "sign_method");
+    if (p.type == ParameterInfo::Type::kChoice) {
+      MergeOptions probe;  // every choice parameter has a MergeOptions field
+      PWM_ASSERT(set_choice(probe, p.name, p.choices.front()));
+    }
   }
   add_bank_options(cmd, args->bank, "Base checkpoint folder (required for --format checkpoint)");
   add_output_options(cmd, args->output, true);

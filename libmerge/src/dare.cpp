@@ -7,19 +7,19 @@
 
 namespace pwmerge {
 
-Eigen::MatrixXd dare_drop(const Eigen::MatrixXd& x, double density, const CounterStream& stream, Eigen::Index* kept) {
+Eigen::MatrixXd dare_drop(const Eigen::MatrixXd& x, double density, const CounterStream& stream, Eigen::Index* kept, Rescale rescale) {
   PWM_ASSERT(density > 0 && density <= 1);
   if (density == 1) {
     if (kept) *kept = x.size();
     return x;
   }
-  return keep_with_probability(x, stream, [density](Eigen::Index, Eigen::Index) { return density; }, kept);
+  return keep_with_probability(x, stream, [density](Eigen::Index, Eigen::Index) { return density; }, rescale, kept);
 }
 
 namespace {
 Sparsified dropped(const OperatorInput& in, const MergeOptions& o) {
   return sparsify_each(in, *o.seed, [&](const Eigen::MatrixXd& x, const CounterStream& stream, Eigen::Index* kept) {
-    return dare_drop(x, *o.density, stream, kept);
+    return dare_drop(x, *o.density, stream, kept, *o.rescale);
   });
 }
 }  // namespace

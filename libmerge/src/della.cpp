@@ -42,20 +42,21 @@ Eigen::MatrixXd della_keep_probabilities(const Eigen::MatrixXd& x, double densit
   return p;
 }
 
-Eigen::MatrixXd della_drop(const Eigen::MatrixXd& x, double density, double epsilon, const CounterStream& stream, Eigen::Index* kept) {
+Eigen::MatrixXd della_drop(const Eigen::MatrixXd& x, double density, double epsilon, const CounterStream& stream, Eigen::Index* kept,
+                           Rescale rescale) {
   PWM_ASSERT(della_window_problem(density, epsilon).empty());
   if (density == 1) {
     if (kept) *kept = x.size();
     return x;
   }
   const Eigen::MatrixXd p = della_keep_probabilities(x, density, epsilon);
-  return keep_with_probability(x, stream, [&p](Eigen::Index i, Eigen::Index j) { return p(i, j); }, kept);
+  return keep_with_probability(x, stream, [&p](Eigen::Index i, Eigen::Index j) { return p(i, j); }, rescale, kept);
 }
 
 namespace {
 Sparsified pruned(const OperatorInput& in, const MergeOptions& o) {
   return sparsify_each(in, *o.seed, [&](const Eigen::MatrixXd& x, const CounterStream& stream, Eigen::Index* kept) {
-    return della_drop(x, *o.density, *o.epsilon, stream, kept);
+    return della_drop(x, *o.density, *o.epsilon, stream, kept, *o.rescale);
   });
 }
 }  // namespace

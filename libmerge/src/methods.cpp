@@ -78,6 +78,9 @@ std::vector<ParameterInfo> build_parameters() {
       number("rank_fraction", 0.04, 0.0, true, 1.0, "truncation rank as a fraction of min(rows, cols)"),
       number("t", 0.5, 0.0, false, 1.0, "interpolation position: 0 gives the first expert, 1 the second"),
       choice("sign_method", {"mass", "count"}, "elect signs by the sum of values (mass) or of their signs (count)"),
+      choice("rescale", {"inverse", "l1", "none"},
+             "survivors divided by their keep probability (inverse: the papers, PEFT), scaled to the expert's L1 norm (l1: "
+             "mergekit's default), or left as they are (none)"),
       number("common_fraction", 0.8, 0.0, true, 1.0, "share of the common subspace"),
       number("ridge", 1e-4, 0.0, true, std::nullopt, "ridge on the token-normalised correlation G/N"),
       seed,
@@ -187,13 +190,13 @@ std::vector<MethodInfo> build_methods() {
       randomised(with_defaults(
           elementwise(static_method("dare", MergeMethod::kDare, dare_operator,
                         "drop each entry with probability 1 - density, rescale survivors by 1/density, then the weighted sum",
-                        {"lambda", "space", "density", "seed", "weights"},
+                        {"lambda", "space", "density", "rescale", "seed", "weights"},
                         "DARE (Yu et al., ICML 2024; yule-BUAA/MergeLM); PEFT's dare_linear (src/peft/utils/merge_utils.py)")),
           {{"density", 0.7}})),
       randomised(with_defaults(
           elementwise(static_method("dare-ties", MergeMethod::kDareTies, dare_ties_operator,
                         "DARE's drop and rescale in place of TIES's trim, then TIES's election and disjoint mean",
-                        {"lambda", "space", "density", "sign_method", "seed", "weights"},
+                        {"lambda", "space", "density", "sign_method", "rescale", "seed", "weights"},
                         "DARE (Yu et al., ICML 2024); PEFT's dare_ties (src/peft/utils/merge_utils.py)")),
           {{"density", 0.7}})),
       with_defaults(elementwise(static_method("breadcrumbs", MergeMethod::kBreadcrumbs, breadcrumbs_operator,
@@ -209,14 +212,14 @@ std::vector<MethodInfo> build_methods() {
       checked(randomised(with_defaults(
                   elementwise(static_method("della", MergeMethod::kDella, della_operator,
                                 "keep each entry with a probability rising with its magnitude rank in its row, rescale by 1/p, weighted sum",
-                                {"lambda", "space", "density", "epsilon", "seed", "weights"},
+                                {"lambda", "space", "density", "epsilon", "rescale", "seed", "weights"},
                                 "DELLA-Merging (Deep et al., 2024; declare-lab/della); mergekit's della_linear")),
                   {{"density", nullptr}})),
               della_check),
       checked(randomised(with_defaults(
                   elementwise(static_method("della-ties", MergeMethod::kDellaTies, della_ties_operator,
                                 "DELLA's drop, then a sign elected from the weighted values and the agreeing ones averaged by weight",
-                                {"lambda", "space", "density", "epsilon", "seed", "weights"},
+                                {"lambda", "space", "density", "epsilon", "rescale", "seed", "weights"},
                                 "DELLA-Merging (Deep et al., 2024; declare-lab/della); mergekit's della")),
                   {{"density", nullptr}})),
               della_check),

@@ -67,10 +67,47 @@ std::optional<double> MergeOptions::*numeric_option(std::string_view name) {
 
 namespace {
 
+constexpr std::pair<SignMethod, const char*> kSignMethods[] = {{SignMethod::kMass, "mass"}, {SignMethod::kCount, "count"}};
+constexpr std::pair<Rescale, const char*> kRescales[] = {{Rescale::kInverse, "inverse"}, {Rescale::kL1, "l1"}, {Rescale::kNone, "none"}};
+
+template <typename Enum, std::size_t N>
+std::optional<std::string> text_of(const std::optional<Enum>& value, const std::pair<Enum, const char*> (&names)[N]) {
+  if (!value) return std::nullopt;
+  for (const auto& [v, text] : names)
+    if (v == *value) return std::string(text);
+  return std::nullopt;
+}
+
+template <typename Enum, std::size_t N>
+bool set_from(std::optional<Enum>& field, std::string_view text, const std::pair<Enum, const char*> (&names)[N]) {
+  for (const auto& [v, name] : names)
+    if (text == name) {
+      field = v;
+      return true;
+    }
+  return false;
+}
+
+}  // namespace
+
+std::optional<std::string> choice_text(const MergeOptions& o, std::string_view name) {
+  if (name == "sign_method") return text_of(o.sign_method, kSignMethods);
+  if (name == "rescale") return text_of(o.rescale, kRescales);
+  return std::nullopt;
+}
+
+bool set_choice(MergeOptions& o, std::string_view name, std::string_view value) {
+  if (name == "sign_method") return set_from(o.sign_method, value, kSignMethods);
+  if (name == "rescale") return set_from(o.rescale, value, kRescales);
+  return false;
+}
+
+namespace {
+
 // Whether the parameter `name` is set in `o`: the one place that knows which field is which.
 bool is_set(const MergeOptions& o, std::string_view name) {
   if (const auto field = numeric_option(name)) return (o.*field).has_value();
-  if (name == "sign_method") return o.sign_method.has_value();
+  if (choice_text(o, name)) return true;
   if (name == "seed") return o.seed.has_value();
   if (name == "weights") return !o.weights.empty();
   return false;  // lambda and space always have a value; the routing parameters are not merge options
@@ -79,7 +116,7 @@ bool is_set(const MergeOptions& o, std::string_view name) {
 void set_default(MergeOptions& o, std::string_view name, const Json& value) {
   if (value.is_null()) return;
   if (const auto field = numeric_option(name)) o.*field = value.get<double>();
-  else if (name == "sign_method") o.sign_method = value.get<std::string>() == "count" ? SignMethod::kCount : SignMethod::kMass;
+  else if (value.is_string() && name != "space") PWM_ASSERT(set_choice(o, name, value.get<std::string>()));
   else if (name == "seed") o.seed = value.get<std::uint64_t>();
 }
 

@@ -43,20 +43,27 @@ struct Sparsified {
   }
 };
 
-// Entry (i, j) of x kept iff stream.uniform(i * cols + j) < p(i, j) and rescaled by 1 / p(i, j),
-// the rest 0: the random drop of dare (p = density) and della (p by magnitude rank).
+// Entry (i, j) of x kept iff stream.uniform(i * cols + j) < p(i, j), the rest 0: the random drop
+// of dare (p = density) and della (p by magnitude rank). Survivors are then rescaled: by
+// 1 / p(i, j) (kInverse); all by ||x||_1 / ||kept||_1 (kL1, mergekit's rescale, skipped when
+// either norm is below 1e-7); or not at all (kNone).
 template <typename Probability>
-Eigen::MatrixXd keep_with_probability(const Eigen::MatrixXd& x, const CounterStream& stream, Probability&& p, Eigen::Index* kept) {
+Eigen::MatrixXd keep_with_probability(const Eigen::MatrixXd& x, const CounterStream& stream, Probability&& p, Rescale rescale,
+                                      Eigen::Index* kept) {
   Eigen::MatrixXd out = Eigen::MatrixXd::Zero(x.rows(), x.cols());
   Eigen::Index count = 0;
   for (Eigen::Index i = 0; i < x.rows(); ++i)
     for (Eigen::Index j = 0; j < x.cols(); ++j) {
       const double keep = p(i, j);
       if (stream.uniform(static_cast<std::uint64_t>(i * x.cols() + j)) < keep) {
-        out(i, j) = x(i, j) / keep;
+        out(i, j) = rescale == Rescale::kInverse ? x(i, j) / keep : x(i, j);
         ++count;
       }
     }
+  if (rescale == Rescale::kL1) {
+    const double before = x.cwiseAbs().sum(), after = out.cwiseAbs().sum();
+    if (before >= 1e-7 && after >= 1e-7) out *= before / after;
+  }
   if (kept) *kept = count;
   return out;
 }

@@ -175,7 +175,7 @@ Json static_merge_record(const ExpertBank& bank, const MergeOptions& options) {
   // per output, space and weights above), each as used: given or the method's default.
   for (const auto& name : method_info(o.method).parameters) {
     if (const auto field = numeric_option(name)) record[name] = *(o.*field);
-    else if (name == "sign_method") record[name] = *o.sign_method == SignMethod::kMass ? "mass" : "count";
+    else if (const auto choice = choice_text(o, name)) record[name] = *choice;
     else if (name == "seed") {
       record[name] = *o.seed;
       record["rng"] = kCounterRngName;
@@ -215,10 +215,9 @@ MergeOptions merge_options_from_record(const InputJson& record, const std::strin
       if (text("rng") != kCounterRngName)
         throw_error(ErrorCategory::kFormat, source, "merge.rng names a generator this pwmerge does not have (it has " + std::string(kCounterRngName) + ")");
     }
-    else if (name == "sign_method") {
-      const std::string s = text("sign_method");
-      if (s != "mass" && s != "count") throw_error(ErrorCategory::kFormat, source, where + " '" + s + "' is neither mass nor count");
-      o.sign_method = s == "mass" ? SignMethod::kMass : SignMethod::kCount;
+    else if (find_merge_parameter(name)->type == ParameterInfo::Type::kChoice && name != "space") {
+      const std::string s = text(name.c_str());
+      if (!set_choice(o, name, s)) throw_error(ErrorCategory::kFormat, source, where + " '" + s + "' is not one of its choices");
     }
   }
   return o;

@@ -110,8 +110,14 @@ TEST_P(RandomMethods, AreKeyedByTheRecordedSeed) {
   const Json manifest = read_ordered_json_file(out + "-5a/pwmerge.json");
   EXPECT_EQ(manifest["merge"]["seed"], 5);
   EXPECT_EQ(manifest["merge"]["rng"], kCounterRngName);
+  EXPECT_EQ(manifest["merge"]["rescale"], "inverse");
+  // mergekit's rescale: the same masks, other values; recorded, so the recompute re-runs it.
+  ASSERT_EQ(run_cli(merge_cmd(m, out + "-l1", "--base " + bank() + "/base --format adapter --seed 5 --rescale l1")), 0) << m.name;
+  EXPECT_NE(read_file(out + "-5a/adapter_model.safetensors"), read_file(out + "-l1/adapter_model.safetensors"));
+  EXPECT_EQ(read_ordered_json_file(out + "-l1/pwmerge.json")["merge"]["rescale"], "l1");
   std::string report;
-  EXPECT_EQ(run_cli("verify --base " + bank() + "/base --recompute --experts-dir " + bank() + "/experts " + out + "-5a", &report), 0) << report;
+  for (const char* run : {"-5a", "-l1"})
+    EXPECT_EQ(run_cli("verify --base " + bank() + "/base --recompute --experts-dir " + bank() + "/experts " + out + run, &report), 0) << report;
 }
 
 std::string test_name(const ::testing::TestParamInfo<std::string>& p) {

@@ -53,6 +53,14 @@ TEST(Dare, DropsAndRescalesByTheInverseDensity) {
   // Through the operator: one expert, weight 1.
   EXPECT_EQ(merge_matrices(dare(MergeMethod::kDare, 0.5, seed), {tau}, {1.0}, "m"), mat({{4, 0}, {12, 0}}));
   EXPECT_EQ(merge_matrices(dare(MergeMethod::kDare, 0.5, seed), {tau}, {-2.0}, "m"), mat({{-8, 0}, {-24, 0}}));
+  // mergekit's L1 rescale: ||tau||_1 / ||kept||_1 = 20 / 8 = 2.5; and no rescale at all.
+  EXPECT_EQ(dare_drop(tau, 0.5, CounterStream(seed, "m", 0, 0), nullptr, Rescale::kL1), mat({{5, 0}, {15, 0}}));
+  EXPECT_EQ(dare_drop(tau, 0.5, CounterStream(seed, "m", 0, 0), nullptr, Rescale::kNone), mat({{2, 0}, {6, 0}}));
+  MergeOptions l1 = dare(MergeMethod::kDare, 0.5, seed);
+  l1.rescale = Rescale::kL1;
+  EXPECT_EQ(merge_matrices(l1, {tau}, {1.0}, "m"), mat({{5, 0}, {15, 0}}));
+  // Norms below 1e-7 skip the L1 rescale (mergekit's guard).
+  EXPECT_EQ(dare_drop(1e-9 * tau, 0.5, CounterStream(seed, "m", 0, 0), nullptr, Rescale::kL1), 1e-9 * mat({{2, 0}, {6, 0}}));
 }
 
 TEST(Dare, TiesVariantElectsOnTheUnweightedDroppedValuesAndAveragesByCount) {

@@ -57,6 +57,9 @@ TEST(Della, SurvivorsAreRescaledByTheirOwnProbability) {
   ASSERT_LT(seed, 100000u);
   const Eigen::MatrixXd dropped = della_drop(row, 0.5, 0.1, CounterStream(seed, "m", 0, 0));
   EXPECT_LT((dropped - mat({{0.25, -0.4 / 0.6, 0, 0}})).cwiseAbs().maxCoeff(), 1e-15);
+  // mergekit's L1 rescale: ||row||_1 / ||kept||_1 = 1.0 / 0.5.
+  const Eigen::MatrixXd l1 = della_drop(row, 0.5, 0.1, CounterStream(seed, "m", 0, 0), nullptr, Rescale::kL1);
+  EXPECT_LT((l1 - mat({{0.2, -0.8, 0, 0}})).cwiseAbs().maxCoeff(), 1e-15);
   MergeOptions o;
   o.method = MergeMethod::kDella;
   o.density = 0.5;

@@ -12,7 +12,8 @@
 // dependent, and Core Space and weight space draw different masks. Defaults: density 0.7 (drop
 // rate 0.3, the Core Space authors' default), seed 0, weights 1. d = 1 draws nothing: dare is
 // then task arithmetic and dare-ties ties without a trim. The rescale is the DARE paper's and
-// PEFT's 1/d; mergekit's current default (an L1-norm match, sparsify.py) is not offered.
+// PEFT's 1/d; rescale = l1 gives mergekit's current default (one factor per expert matching its
+// L1 norm, sparsify.py rescale_sum), rescale = none no rescale.
 // References: Yu et al., "Language Models are Super Mario" (ICML 2024; yule-BUAA/MergeLM);
 // huggingface/peft src/peft/utils/merge_utils.py (random_pruning, dare_linear, dare_ties).
 //
@@ -29,7 +30,9 @@ namespace pwmerge {
 
 // drop(X) with the draws of `stream`; density in (0, 1]. `kept`, when given, gets the number of
 // entries kept.
-Eigen::MatrixXd dare_drop(const Eigen::MatrixXd& x, double density, const CounterStream& stream, Eigen::Index* kept = nullptr);
+// `rescale` other than kInverse: mergekit's L1-norm match, or none (operators.h Rescale).
+Eigen::MatrixXd dare_drop(const Eigen::MatrixXd& x, double density, const CounterStream& stream, Eigen::Index* kept = nullptr,
+                          Rescale rescale = Rescale::kInverse);
 
 // The registry's operators (operators.h MatrixOperator).
 Eigen::MatrixXd dare_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);

@@ -14,7 +14,7 @@
 // and breadcrumbs; mergekit calls them della_linear and della.
 // Parameters: density has no default (mergekit's 1.0 is a no-op) and must be given; epsilon
 // 0.15 (mergekit); d - eps and d + eps must both lie in (0, 1) unless d = 1, which draws
-// nothing. mergekit's current rescale (an L1-norm match) is not offered. In Core Space the rows
+// nothing. rescale = l1 gives mergekit's current rescale (an L1-norm match), none no rescale. In Core Space the rows
 // are those of M_t (U_B directions); in weight space those of dW_t (output channels).
 // References: Deep et al., "DELLA-Merging" (2024; declare-lab/della sparsify.py rank_magnitude);
 // arcee-ai/mergekit mergekit/sparsify.py (della_magprune).
@@ -34,8 +34,9 @@ namespace pwmerge {
 // The keep probability of every entry of `x`, row by row.
 Eigen::MatrixXd della_keep_probabilities(const Eigen::MatrixXd& x, double density, double epsilon);
 // magprune(X) with the draws of `stream`; `kept` gets the number kept.
+// `rescale` other than kInverse: mergekit's L1-norm match, or none (operators.h Rescale).
 Eigen::MatrixXd della_drop(const Eigen::MatrixXd& x, double density, double epsilon, const CounterStream& stream,
-                           Eigen::Index* kept = nullptr);
+                           Eigen::Index* kept = nullptr, Rescale rescale = Rescale::kInverse);
 // "" when (density, epsilon) is usable, else the library's message naming both.
 std::string della_window_problem(double density, double epsilon);
 

@@ -48,6 +48,9 @@ enum class MergeMethod {
 enum class MergeSpace { kCore = 0, kWeight = 1, kKnots = 2 };
 // How TIES elects a sign per entry: from the sum of the kept values (mass) or of their signs (count).
 enum class SignMethod { kMass, kCount };
+// How dare and della rescale an expert's surviving entries: by 1/p (the papers, PEFT), by one
+// factor matching the expert's L1 norm (mergekit's default), or not at all.
+enum class Rescale { kInverse, kL1, kNone };
 
 // The registry's name of a method ("magnitude-prune"), and back (nullopt for unknown names and
 // for methods that are not a MergeMethod, such as the routed context-guided merge).
@@ -79,6 +82,7 @@ struct MergeOptions {
   // whenever experts share directions, so it is refused.
   std::optional<double> ridge;
   std::optional<SignMethod> sign_method;  // ties, dare-ties
+  std::optional<Rescale> rescale;         // dare, della and their -ties variants
   std::optional<std::uint64_t> seed;      // random methods: the counter-based generator's key (counter_rng.h)
 
   bool is_valid(std::size_t expert_count, std::string* error) const;
@@ -89,6 +93,12 @@ struct MergeOptions {
 // The field of a numeric registry parameter ("density", "gamma", ...), nullptr for any other
 // name: validation, the CLI, the manifest record and its inverse share this one mapping.
 std::optional<double> MergeOptions::*numeric_option(std::string_view name);
+
+// A choice parameter's value as the registry spells it ("mass", "l1"); nullopt when unset or
+// `name` is not a choice field. set_choice() sets it from such a spelling and returns false for
+// an unknown value or name. Validation, the CLI, the record and its inverse share these two.
+std::optional<std::string> choice_text(const MergeOptions& options, std::string_view name);
+bool set_choice(MergeOptions& options, std::string_view name, std::string_view value);
 
 // c_t for the linear methods (lambda not included); size == expert_count. Precondition: valid.
 std::vector<double> expert_coefficients(const MergeOptions& options, std::size_t expert_count);
