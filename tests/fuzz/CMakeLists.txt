@@ -3,10 +3,11 @@
 # crash found so far - is a regression suite in the ordinary build. With PWMERGE_FUZZ=ON and
 # Clang, real libFuzzer binaries are built as well:
 #   cmake -S . -B build-fuzz -DCMAKE_CXX_COMPILER=clang++ -DPWMERGE_FUZZ=ON
-# (bad_* inputs reproduce crashes found and fixed; slow_* ones were saved by libFuzzer as slow
-# on a loaded machine and run in milliseconds: kept because long pattern lists are worth replaying.)
 #   build-fuzz/tests/fuzz/fuzz_safetensors -max_total_time=60 tests/fuzz/corpus/safetensors
 # (pass a scratch folder first to keep new inputs out of the checked-in corpus).
+# In the corpus, bad_* inputs reproduce crashes found and fixed; slow_* ones were saved by
+# libFuzzer as slow on a loaded machine and run in milliseconds alone, kept because long
+# pattern lists are worth replaying.
 set(_pwmerge_fuzz_targets safetensors adapter_config)
 
 foreach(_target IN LISTS _pwmerge_fuzz_targets)
