@@ -141,7 +141,8 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
   const MethodInfo& info = method_info(method);
   const std::string name = info.name;
   if (expert_count == 0) return fail("experts = 0: at least one expert is needed");
-  const MergeSpace chosen = resolved().space.value();
+  const MergeOptions o = resolved();
+  const MergeSpace chosen = o.space.value();
   if (std::find(info.spaces.begin(), info.spaces.end(), space_name(chosen)) == info.spaces.end()) {
     std::string spaces;
     for (const auto& sp : info.spaces) spaces += (spaces.empty() ? "" : ", ") + sp;
@@ -153,7 +154,6 @@ bool MergeOptions::is_valid(std::size_t expert_count, std::string* error) const 
   if (lambdas.empty()) return fail("lambda is an empty list: at least one value is needed");
   for (const double l : lambdas)
     if (!std::isfinite(l)) return fail("lambda = " + number_text(l) + ": must be finite");
-  const MergeOptions o = resolved();
   for (const auto& p : info.parameters) {
     if (!is_set(o, p) && info.default_of(p).is_null() && p != "weights")
       return fail(p + ": " + name + " has no default, a value is needed");

@@ -25,6 +25,12 @@ namespace pwmerge {
 
 Eigen::MatrixXd nuslerp(const Eigen::MatrixXd& v0, const Eigen::MatrixXd& v1, double t, std::string_view module, Json* diagnostics = nullptr);
 
+// Shared with slerp: the Frobenius cosine of two matrices, clamped to [-1, 1], refusing a zero
+// one (kUnsupported naming `module`; `what` says whose: "nuslerp: expert 0 of this module has a
+// zero update"), and sin((1 - t) theta) / sin(theta) v0 + sin(t theta) / sin(theta) v1.
+double nonzero_cosine(const Eigen::MatrixXd& v0, const Eigen::MatrixXd& v1, std::string_view module, std::string_view what);
+Eigen::MatrixXd spherical_combination(const Eigen::MatrixXd& v0, const Eigen::MatrixXd& v1, double t, double theta);
+
 // The registry's operator (operators.h MatrixOperator).
 Eigen::MatrixXd nuslerp_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
 
