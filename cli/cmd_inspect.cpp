@@ -8,6 +8,7 @@
 #include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/peft.h>
 #include <pwmerge/interface.h>
+#include <pwmerge/manifest.h>
 
 #include <algorithm>
 #include <cstdio>
@@ -114,17 +115,17 @@ Json inspect_checkpoint(const std::string& path, const std::string& interface, b
   Json out = {{"kind", "checkpoint"}, {"path", path}, {"sharded", ckpt.sharded()}, {"shards", ckpt.shard_names()},
               {"tensors", describe_tensors(files, profile, list_all)}, {"interface", {{"profile", profile.name}}},
               {"embodiment_tags", embodiment_tags(path)}};
-  const fs::path manifest = fs::path(path) / kManifestName;
   std::error_code ec;
-  if (fs::exists(manifest, ec)) {
-    const InputJson m = read_json_file(manifest.string());
-    const InputJson recorded = m.contains("interface") ? m["interface"] : InputJson::object();
-    Json sources = Json::object();
-    for (const auto& f : recorded.value("frozen_files", InputJson::array()))
-      if (f.is_object() && f.contains("name")) sources[f["name"].get<std::string>()] = f.value("source", std::string("base"));
-    out["merged_by_pwmerge"] = {{"merge", Json(m.value("merge", InputJson::object()))},
-                                {"interface_verified", recorded.value("verified", false)},
-                                {"frozen_file_sources", sources}};
+  if (fs::exists(fs::path(path) / kManifestName, ec)) {
+    // A manifest that cannot be read is reported, not fatal: the checkpoint itself was read.
+    try {
+      const Manifest m = read_manifest(path);
+      Json sources = Json::object();
+      for (const auto& f : m.interface.frozen_files) sources[f.name] = frozen_file_source_name(f.source);
+      out["merged_by_pwmerge"] = {{"merge", m.merge}, {"interface_verified", m.interface.verified}, {"frozen_file_sources", sources}};
+    } catch (const Error& e) {
+      out["merged_by_pwmerge"] = {{"manifest_error", e.what()}};
+    }
   }
   return out;
 }
@@ -168,6 +169,10 @@ void print_human(const Json& j) {
                 t["frozen_tensors"].size());
     if (j.contains("merged_by_pwmerge")) {
       const Json& m = j["merged_by_pwmerge"];
+      if (m.contains("manifest_error")) {
+        std::printf("  %s cannot be read: %s\n", std::string(kManifestName).c_str(), m["manifest_error"].get<std::string>().c_str());
+        return;
+      }
       std::printf("  merged by pwmerge: %s, interface verified: %s\n", m["merge"].dump().c_str(),
                   m["interface_verified"].get<bool>() ? "yes" : "NO");
       for (const auto& [file, source] : m["frozen_file_sources"].items())

@@ -18,15 +18,15 @@ namespace {
 // output byte compared. Findings go into `report`; inputs that cannot be opened are errors.
 void recompute(const BankArgs& bank_args, const std::string& calib, const std::string& merged, VerifyReport* report) {
   const std::string manifest_path = (std::filesystem::path(merged) / kManifestName).string();
-  const InputJson manifest = read_json_file(manifest_path);
-  const InputJson& record = manifest.at("merge");
-  const std::string method = record.at("method").get<std::string>();
+  const Manifest manifest = read_manifest(merged);
+  const InputJson record = InputJson(manifest.merge);
+  const std::string method = json_string(record.contains("method") ? record.at("method") : InputJson(), manifest_path, "merge.method");
   if (method == "context-guided")
     throw UsageError("--recompute re-runs static merges; a context-guided output is re-made with pwmerge route");
   const MergeOptions options = merge_options_from_record(record, manifest_path);
   if (options.method == MergeMethod::kSSR && calib.empty()) throw UsageError("--recompute of an ssr merge needs its calibration file: --calib FILE");
   BankArgs args = bank_args;
-  args.allow_interface_changes = manifest.at("interface").at("checks") != "enforced";
+  args.allow_interface_changes = !manifest.interface.checks_enforced;
   BankInputs in = open_bank_inputs(args);
   const ExpertBank& bank = *in.bank;
   std::vector<std::string> names;

@@ -22,6 +22,9 @@ add_library(pwmerge_merge
   src/static_merge.cpp
   src/interface.cpp
   src/compiler.cpp
+  src/manifest.cpp
+  src/output_plan.cpp
+  src/interface_proof.cpp
   src/fold.cpp
   src/gemm.cpp
   src/verify.cpp

@@ -2,9 +2,13 @@
 
 #include <pwmerge/error.h>
 #include <pwmerge/formats/json.h>
+#include <pwmerge/formats/output.h>
+#include <pwmerge/formats/safetensors_writer.h>
 
 #include <cmath>
 #include <cstring>
+#include <filesystem>
+#include <map>
 #include <set>
 
 namespace pwmerge {
@@ -175,6 +179,59 @@ std::uint64_t CalibrationFile::read_count(const TensorInfo& tensor) const {
   std::memcpy(&n, file_.data(tensor).data(), 8);  // little-endian, as the format is
   if (n <= 0) throw_tensor_error(ErrorCategory::kShape, path(), tensor.name, "zero tokens (N = " + std::to_string(n) + "), expected N >= 1");
   return static_cast<std::uint64_t>(n);
+}
+
+}  // namespace pwmerge
+
+namespace pwmerge {
+
+void write_calibration_stats(const std::vector<std::string>& experts, const std::vector<std::string>& expert_sha256,
+                             const std::vector<CalibrationStatsModule>& modules, const std::string& path, bool force) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (!force && fs::exists(fs::symlink_status(path, ec))) throw_error(ErrorCategory::kUsage, path, "destination exists; pass --force to replace it");
+  if (modules.empty())
+    throw_error(ErrorCategory::kUsage, path, "no module adapted by two or more experts has calibration inputs: nothing to write");
+  Json ranks = Json::object();
+  std::map<std::string, const CalibrationStatsModule*, std::less<>> by_name;
+  std::vector<TensorPlan> plans;
+  for (const auto& m : modules) {
+    PWM_ASSERT(m.g.size() == m.rank * m.rank && m.q.size() == m.rank * m.rank);
+    ranks[m.module] = m.rank;
+    by_name[m.module] = &m;
+    const std::string prefix = std::string(kCalibStatsPrefix) + m.module;
+    plans.push_back({prefix + ".G", Dtype::kF64, {m.rank, m.rank}});
+    plans.push_back({prefix + ".Q", Dtype::kF64, {m.rank, m.rank}});
+    plans.push_back({prefix + ".N", Dtype::kI64, {}});
+  }
+  const std::map<std::string, std::string> metadata = {{"format", "pt"},
+                                                       {std::string(kCalibKindKey), std::string(kCalibKindStats)},
+                                                       {std::string(kCalibExpertsKey), Json(experts).dump()},
+                                                       {std::string(kCalibDigestsKey), Json(expert_sha256).dump()},
+                                                       {std::string(kCalibRanksKey), ranks.dump()}};
+  const std::string staged = staging_path_for(path);
+  fs::remove(staged, ec);
+  {
+    SafetensorsWriter writer(staged, reference_order(plans), metadata);
+    for (const auto& plan : writer.tensors()) {
+      const std::string_view name = plan.name;
+      const auto dot = name.rfind('.');
+      const auto found = by_name.find(name.substr(kCalibStatsPrefix.size(), dot - kCalibStatsPrefix.size()));
+      PWM_ASSERT(found != by_name.end());
+      const CalibrationStatsModule& m = *found->second;
+      const std::string_view which = name.substr(dot + 1);
+      std::vector<std::byte> bytes(plan.byte_size());
+      if (which == "N") {
+        const auto n = static_cast<std::int64_t>(m.tokens);
+        std::memcpy(bytes.data(), &n, sizeof n);
+      } else {
+        std::memcpy(bytes.data(), (which == "G" ? m.g : m.q).data(), bytes.size());
+      }
+      writer.write_tensor(plan.name, bytes);
+    }
+    writer.finish();
+  }
+  rename_into_place(staged, path, force);
 }
 
 }  // namespace pwmerge

@@ -13,7 +13,9 @@
 
 #include "fold.h"
 #include "gemm.h"
+#include "interface_proof.h"
 #include "lookahead.h"
+#include "output_plan.h"
 #include "thread_pool.h"
 
 #include <algorithm>
@@ -40,8 +42,8 @@ using detail::RowMajorF;
 
 // sha256 of every listed file, from `known` (digests taken while writing, or of the identical
 // input a file was copied from) where possible, otherwise read in parallel on the pool.
-Json hash_files(detail::ThreadPool& pool, const std::string& folder, const std::vector<std::string>& relative,
-                const std::unordered_map<std::string, std::string>& known, std::vector<OutputFileRecord>* records = nullptr) {
+std::vector<FileRecord> hash_files(detail::ThreadPool& pool, const std::string& folder, const std::vector<std::string>& relative,
+                                   const std::unordered_map<std::string, std::string>& known) {
   std::vector<std::future<std::string>> digests;
   for (const auto& rel : relative) {
     const std::string path = (fs::path(folder) / rel).string();
@@ -54,24 +56,10 @@ Json hash_files(detail::ThreadPool& pool, const std::string& folder, const std::
       digests.push_back(pool.submit([path] { return sha256_file(path); }));
     }
   }
-  Json list = Json::array();
-  for (std::size_t i = 0; i < relative.size(); ++i) {
-    const std::string digest = digests[i].get();
-    const auto bytes = fs::file_size(fs::path(folder) / relative[i]);
-    list.push_back({{"path", relative[i]}, {"bytes", bytes}, {"sha256", digest}});
-    if (records) records->push_back({relative[i], bytes, digest});
-  }
-  return list;
-}
-
-Dtype resolve_dtype(OutputDtype requested, Dtype base) {
-  switch (requested) {
-    case OutputDtype::kBase: return base;
-    case OutputDtype::kF32: return Dtype::kF32;
-    case OutputDtype::kBF16: return Dtype::kBF16;
-    case OutputDtype::kF16: return Dtype::kF16;
-  }
-  return base;
+  std::vector<FileRecord> records;
+  for (std::size_t i = 0; i < relative.size(); ++i)
+    records.push_back({relative[i], fs::file_size(fs::path(folder) / relative[i]), digests[i].get()});
+  return records;
 }
 
 // A matrix expression as row-major F32 bytes, cast element by element (no intermediate copy).
@@ -150,16 +138,12 @@ class Compilation {
     else write_adapters(stage);
     for (const auto& v : variants_) copy_frozen_files(stage, v);
     HashedInputs hashed = hashing.get();
-    const Json& inputs = hashed.manifest;
     for (auto& [path, digest] : hashed.digests) digests_.emplace(path, std::move(digest));
     for (const auto& [source, destination] : copies_)
       if (const auto it = digests_.find(source); it != digests_.end()) digests_[destination] = it->second;
     std::sort(report_.modules.begin(), report_.modules.end(),
               [](const ModuleReport& a, const ModuleReport& b) { return a.module < b.module; });
-    for (const auto& v : variants_) {
-      const Json interface = prove_interface(v);
-      report_.outputs.push_back(write_manifest(stage, v, inputs, interface));
-    }
+    for (const auto& v : variants_) report_.outputs.push_back(write_manifest(stage, v, hashed, prove_interface(v)));
     // The manifest's digests were taken from the files as they are now; had one been replaced
     // or rewritten since the run began, the output would hold other bytes than it claims.
     const std::vector<InputState> inputs_at_end = input_states();
@@ -261,25 +245,14 @@ class Compilation {
   void write_checkpoints(StagedDirectory& stage) {
     const Checkpoint& base = *request_.base;
     std::uint64_t total_data = 0;
-    bool sizes_changed = false;
+    bool dtype_changed = false;
     for (std::size_t s = 0; s < base.shards().size(); ++s) {
       const SafetensorsFile& shard = base.shards()[s];
       const std::string& shard_name = base.shard_names()[s];
-      std::vector<const BankModule*> merged(shard.tensors().size(), nullptr);
-      std::vector<TensorPlan> plans;
-      for (std::size_t i = 0; i < shard.tensors().size(); ++i) {
-        const TensorInfo& t = shard.tensors()[i];
-        const auto it = by_tensor_.find(t.name);
-        Dtype dtype = t.dtype;
-        if (it != by_tensor_.end()) {
-          merged[i] = it->second;
-          dtype = resolve_dtype(options_.dtype, t.dtype);
-        }
-        plans.push_back({t.name, dtype, t.shape});
-        total_data += plans.back().byte_size();
-        sizes_changed = sizes_changed || dtype != t.dtype;
-      }
-      if (std::none_of(merged.begin(), merged.end(), [](const BankModule* m) { return m != nullptr; })) {
+      const detail::ShardPlan plan = detail::plan_shard(shard, by_tensor_, options_.dtype);
+      total_data += plan.data_bytes();
+      dtype_changed = dtype_changed || plan.dtype_changed;
+      if (plan.copied_whole()) {
         for (const auto& v : variants_) copy(shard.path(), path_in(stage, v, shard_name));
         report_.copied_shards += 1;
         report_.copied_tensors += shard.tensors().size();
@@ -288,18 +261,16 @@ class Compilation {
       std::map<std::string, std::string> metadata = shard.metadata();
       metadata["format"] = "pt";
       std::vector<std::unique_ptr<SafetensorsWriter>> writers;
-      for (const auto& v : variants_) writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, shard_name), plans, metadata));
+      for (const auto& v : variants_) writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, shard_name), plan.tensors, metadata));
       // The merged tensors in file order, computed a bounded window ahead of the writers.
-      std::vector<std::size_t> jobs;
-      for (std::size_t i = 0; i < plans.size(); ++i)
-        if (merged[i]) jobs.push_back(i);
+      const std::vector<std::size_t>& jobs = plan.merged_positions;
       detail::Lookahead<ModuleResult> ahead(pool_, jobs.size(), window_,
-                                            [&](std::size_t k) { return fold_all(*merged[jobs[k]], plans[jobs[k]].dtype); });
+                                            [&](std::size_t k) { return fold_all(*plan.merged[jobs[k]], plan.tensors[jobs[k]].dtype); });
       std::size_t next_job = 0;
-      for (std::size_t i = 0; i < plans.size(); ++i) {
+      for (std::size_t i = 0; i < plan.tensors.size(); ++i) {
         throw_if_cancelled();
         const TensorInfo& t = shard.tensors()[i];
-        if (merged[i]) {
+        if (plan.merged[i]) {
           ModuleResult result = ahead.take(next_job++);
           for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(t.name, result.tensors[v].span());
           report_.merged_tensors += 1;
@@ -318,7 +289,7 @@ class Compilation {
     if (base.sharded()) {
       const std::string index_source = (fs::path(base.folder()) / kIndexFileName).string();
       std::string rewritten;
-      if (sizes_changed) {
+      if (dtype_changed) {
         // Keep the base's index (unknown keys included) and correct total_size. Keys come out
         // sorted, as transformers writes them (json.dumps(..., sort_keys=True)).
         InputJson index = read_json_file(index_source);
@@ -327,7 +298,7 @@ class Compilation {
       }
       for (const auto& v : variants_) {
         const std::string out = path_in(stage, v, std::string(kIndexFileName));
-        if (sizes_changed) text(out, rewritten);
+        if (dtype_changed) text(out, rewritten);
         else copy(index_source, out);
       }
     }
@@ -342,49 +313,21 @@ class Compilation {
 
   void write_adapters(StagedDirectory& stage) {
     const auto& modules = request_.bank->modules();
-    if (modules.empty()) throw_error(ErrorCategory::kUsage, "", "the experts adapt no module; there is nothing to merge");
-    const bool fifo = modules.front().fan_in_fan_out;
-    for (const auto& m : modules)
-      if (m.fan_in_fan_out != fifo)
-        throw_error(ErrorCategory::kUnsupported, m.module, "mixes fan_in_fan_out and regular modules; one PEFT adapter cannot hold both");
-    std::vector<TensorPlan> plans;
-    std::map<std::string, std::pair<std::size_t, bool>, std::less<>> tensor_to_module;  // -> (module, is_A)
-    for (std::size_t i = 0; i < modules.size(); ++i) {
-      const BankModule& m = modules[i];
-      const auto k = static_cast<std::uint64_t>(planned_rank(m, request_, options_));
-      if (k == 0) {  // no update here (a sparse selection of experts): PEFT has no rank-0 LoRA
-        tick();
-        continue;
-      }
-      const std::uint64_t out = fifo ? m.cols : m.rows, in = fifo ? m.rows : m.cols;
-      const std::string prefix = std::string(kPeftKeyPrefix) + m.module;
-      plans.push_back({prefix + ".lora_A.weight", Dtype::kF32, {k, in}});
-      plans.push_back({prefix + ".lora_B.weight", Dtype::kF32, {out, k}});
-      tensor_to_module[plans[plans.size() - 2].name] = {i, true};
-      tensor_to_module[plans.back().name] = {i, false};
-    }
-    if (plans.empty()) throw_error(ErrorCategory::kUsage, "", "the merged update is zero in every module; there is no adapter to write");
-    plans = reference_order(std::move(plans));
+    const detail::AdapterPlan plan =
+        detail::plan_adapter(modules, [this](const BankModule& m) { return planned_rank(m, request_, options_); });
+    for (std::size_t i = 0; i < plan.rank_zero.size(); ++i) tick();
     std::vector<std::unique_ptr<SafetensorsWriter>> writers;
     for (const auto& v : variants_)
-      writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, std::string(kAdapterWeightsName)), plans));
+      writers.push_back(std::make_unique<SafetensorsWriter>(path_in(stage, v, std::string(kAdapterWeightsName)), plan.tensors));
     // Modules in the order the writers first need them, computed a bounded window ahead; a
     // result is held from its first tensor (A or B) until its second is written.
-    std::vector<std::size_t> order;
-    std::vector<bool> ordered(modules.size(), false);
-    for (const auto& p : plans) {
-      const std::size_t mi = tensor_to_module.at(p.name).first;
-      if (!ordered[mi]) {
-        ordered[mi] = true;
-        order.push_back(mi);
-      }
-    }
+    const std::vector<std::size_t>& order = plan.module_order;
     detail::Lookahead<ModuleResult> ahead(pool_, order.size(), window_, [&](std::size_t k) { return factors_all(modules[order[k]]); });
     std::map<std::size_t, ModuleResult> held;  // module -> its result, until both tensors are written
     std::size_t next_job = 0;
-    for (const auto& p : plans) {
+    for (const auto& p : plan.tensors) {
       throw_if_cancelled();
-      const auto [mi, is_a] = tensor_to_module.at(p.name);
+      const auto [mi, is_a] = plan.tensor_module.at(p.name);
       auto it = held.find(mi);
       const bool first_tensor = it == held.end();
       if (first_tensor) {
@@ -406,7 +349,7 @@ class Compilation {
 
     std::vector<std::pair<std::string, std::int64_t>> ranks;
     for (const auto& m : report_.modules) ranks.emplace_back(m.module, m.rank);
-    const Json config = scale_one_adapter_config(std::move(ranks), fifo, request_.bank->experts().front().config());
+    const Json config = scale_one_adapter_config(std::move(ranks), plan.fan_in_fan_out, request_.bank->experts().front().config());
     for (const auto& v : variants_) text(path_in(stage, v, std::string(kAdapterConfigName)), config.dump(2) + "\n");
   }
 
@@ -416,48 +359,38 @@ class Compilation {
     for (const auto& f : frozen_files_) copy(f.path, path_in(stage, v, f.file));
   }
 
-  Json prove_interface(const Variant& v) {
+  InterfaceRecord prove_interface(const Variant& v) {
     const InterfaceProfile& profile = request_.profile;
-    Json proof = {{"profile", profile.to_json()}, {"checks", request_.interface_checks_disabled ? "disabled" : "enforced"}};
+    InterfaceRecord proof{profile, !request_.interface_checks_disabled};
     if (profile.empty()) {
-      proof["verified"] = true;
+      proof.verified = true;
       return proof;
     }
-    std::vector<std::string> problems;
-    Json tensors = Json::array(), files = Json::array();
+    std::vector<std::string>& problems = proof.problems;
+    auto add = [&problems](std::vector<std::string> found) { problems.insert(problems.end(), found.begin(), found.end()); };
     if (request_.base) {
       if (!base_frozen_digests_) base_frozen_digests_ = frozen_tensor_digests(profile, *request_.base);
-      for (const auto& d : *base_frozen_digests_) tensors.push_back(d.to_json());
-      if (options_.format == OutputFormat::kCheckpoint) {
-        const Checkpoint out = Checkpoint::open(v.folder.string());
-        for (const auto& d : *base_frozen_digests_) {
-          const TensorLocation* o = out.find(d.name);
-          if (!o || !same_tensor(*request_.base, request_.base->at(d.name), out, *o))
-            problems.push_back("frozen tensor " + d.name + " differs from the base");
-        }
-      }
+      proof.frozen_tensors = *base_frozen_digests_;
+      if (options_.format == OutputFormat::kCheckpoint)
+        add(detail::frozen_tensor_problems(profile, *request_.base, Checkpoint::open(v.folder.string())));
     } else {
       // Adapter merged without a base: the proof is that no LoRA touches a frozen tensor.
-      for (const auto& m : request_.bank->modules())
-        if (profile.is_frozen_tensor(m.base_tensor)) problems.push_back("LoRA on frozen tensor " + m.base_tensor);
+      std::vector<std::string> adapted;
+      for (const auto& m : request_.bank->modules()) adapted.push_back(m.base_tensor);
+      add(detail::frozen_lora_problems(profile, adapted));
     }
     if (request_.interface_checks_disabled)  // the checks did not refuse them, so the manifest says it
       for (const auto& a : compare_frozen_files(profile, request_.bank->expert_pointers()))
         if (!a.shared()) problems.push_back("the experts do not share one " + a.file);
     for (const auto& f : frozen_files_) {
       const std::string expected = sha256_file(f.path);
-      const fs::path staged = v.folder / f.file;
-      std::error_code ec;
-      if (!fs::exists(staged, ec) || sha256_file(staged.string()) != expected)
-        problems.push_back("frozen file " + f.file + " differs from the " + (f.source == FrozenFileSource::kExperts ? "experts'" : "base's"));
-      files.push_back({{"name", f.file}, {"sha256", expected}, {"source", frozen_file_source_name(f.source)}});
+      const bool experts = f.source == FrozenFileSource::kExperts;
+      add(detail::frozen_file_problems(v.folder / f.file, f.file, expected, experts ? "experts' copy" : "base's copy"));
+      proof.frozen_files.push_back({f.file, expected, f.source});
     }
     if (!problems.empty() && !request_.interface_checks_disabled)
       throw_error(ErrorCategory::kInterface, options_.out_dir, "output would change the frozen action interface: " + problems.front());
-    proof["frozen_tensors"] = tensors;
-    proof["frozen_files"] = files;
-    proof["verified"] = problems.empty();
-    if (!problems.empty()) proof["problems"] = problems;
+    proof.verified = problems.empty();
     return proof;
   }
 
@@ -499,72 +432,64 @@ class Compilation {
   }
 
   struct HashedInputs {
-    Json manifest;                                         // "base" and "experts" file lists
+    std::optional<std::vector<FileRecord>> base;
+    std::vector<ExpertInputRecord> experts;
     std::unordered_map<std::string, std::string> digests;  // absolute path -> sha256
   };
   // Reads only the inputs (never digests_ or the pool, which the writer uses meanwhile).
   HashedInputs hash_inputs() const {
     HashedInputs out;
     auto hash_listed = [&out](const std::string& folder, const std::vector<std::string>& relative) {
-      Json list = Json::array();
+      std::vector<FileRecord> list;
       for (const auto& rel : relative) {
         const fs::path path = fs::path(folder) / rel;
         const std::string digest = sha256_file(path.string());
-        list.push_back({{"path", rel}, {"bytes", fs::file_size(path)}, {"sha256", digest}});
+        list.push_back({rel, fs::file_size(path), digest});
         out.digests[path.string()] = digest;
       }
       return list;
     };
     // The whole base is copied, so all of it is an input; of an expert (often a trainer's run
     // folder, with checkpoints and logs beside the adapter) only the files pwmerge reads.
-    if (request_.base) out.manifest["base"] = {{"files", hash_listed(request_.base->folder(), base_files_)}};
-    Json experts = Json::array();
+    if (request_.base) out.base = hash_listed(request_.base->folder(), base_files_);
     for (const auto& e : request_.bank->experts()) {
       std::vector<std::string> read = {std::string(kAdapterConfigName), std::string(kAdapterWeightsName)};
       std::error_code ec;
       for (const auto& file : request_.profile.frozen_files)
         if (fs::exists(fs::path(e.folder()) / file, ec)) read.push_back(file);
       std::sort(read.begin(), read.end());
-      experts.push_back({{"name", e.name()}, {"files", hash_listed(e.folder(), read)}});
+      out.experts.push_back({e.name(), hash_listed(e.folder(), read)});
     }
-    out.manifest["experts"] = experts;
     return out;
   }
 
-  VariantReport write_manifest(StagedDirectory& stage, const Variant& v, const Json& inputs, const Json& interface) {
+  VariantReport write_manifest(StagedDirectory& stage, const Variant& v, const HashedInputs& inputs, InterfaceRecord interface) {
     VariantReport out;
     out.lambda = v.lambda;
     out.out_dir = v.relative;
     std::vector<std::string> outputs = regular_files_below(v.folder.string());
     outputs.erase(std::remove(outputs.begin(), outputs.end(), std::string(kManifestName)), outputs.end());
-    const Json output_files = hash_files(pool_, v.folder.string(), outputs, digests_, &out.files);
-    Json modules = Json::array();
-    for (const auto& m : report_.modules) {
-      Json entry = {{"module", m.module}, {"rank", m.rank}};
-      if (options_.out_rank) entry["dropped_energy_fraction"] = m.dropped_energy_fraction;
-      if (!m.diagnostics.empty()) entry["diagnostics"] = m.diagnostics;
-      modules.push_back(entry);
-    }
-    Json merge = request_.merge->record();
-    merge["lambda"] = v.lambda;
-    out.manifest = {
-        {"tool", {{"name", "pwmerge"}, {"version", kVersion}, {"commit", kGitCommit}}},
-        {"format", options_.format == OutputFormat::kCheckpoint ? "checkpoint" : "adapter"},
-        {"dtype", output_dtype_name(options_.dtype)},
-        {"merge", merge},
-        {"interface", interface},
-        {"inputs", inputs},
-        {"outputs", output_files},
-        {"modules", modules}};
-    if (options_.out_rank) out.manifest["out_rank"] = *options_.out_rank;  // verify --recompute needs it
-    write_text_file(path_in(stage, v, std::string(kManifestName)), out.manifest.dump(2) + "\n");
+    Manifest& m = out.manifest;
+    m.tool_version = kVersion;
+    m.tool_commit = kGitCommit;
+    m.format = options_.format;
+    m.dtype = options_.dtype;
+    m.merge = request_.merge->record();
+    m.merge["lambda"] = v.lambda;
+    m.interface = std::move(interface);
+    m.base_files = inputs.base;
+    m.experts = inputs.experts;
+    m.outputs = hash_files(pool_, v.folder.string(), outputs, digests_);
+    m.modules = report_.modules;
+    m.out_rank = options_.out_rank;  // verify --recompute needs it
+    write_text_file(path_in(stage, v, std::string(kManifestName)), m.to_json().dump(2) + "\n");
     return out;
   }
 
   const CompileRequest& request_;
   const CompileOptions& options_;
   const ProgressCallback& progress_;
-  std::map<std::string, const BankModule*, std::less<>> by_tensor_;  // a tree: names come from files
+  detail::ModulesByTensor by_tensor_;
   std::vector<Variant> variants_;
   std::size_t window_ = 1;
   std::size_t done_modules_ = 0;
@@ -578,24 +503,6 @@ class Compilation {
 };
 
 }  // namespace
-
-std::optional<OutputDtype> parse_output_dtype(const std::string& name) {
-  if (name == "base") return OutputDtype::kBase;
-  if (name == "f32") return OutputDtype::kF32;
-  if (name == "bf16") return OutputDtype::kBF16;
-  if (name == "f16") return OutputDtype::kF16;
-  return std::nullopt;
-}
-
-const char* output_dtype_name(OutputDtype dtype) {
-  switch (dtype) {
-    case OutputDtype::kBase: return "base";
-    case OutputDtype::kF32: return "f32";
-    case OutputDtype::kBF16: return "bf16";
-    case OutputDtype::kF16: return "f16";
-  }
-  return "?";
-}
 
 bool CompileOptions::is_valid(bool have_base, std::string* error) const {
   auto fail = [&](const std::string& text) {
@@ -623,10 +530,8 @@ unsigned CompileOptions::resolved_threads() const {
 Json CompileReport::to_json() const {
   Json outputs_json = Json::array();
   for (const auto& o : outputs) {
-    Json files_json = Json::array();
-    for (const auto& f : o.files) files_json.push_back({{"path", f.path}, {"bytes", f.bytes}, {"sha256", f.sha256}});
-    outputs_json.push_back({{"lambda", o.lambda}, {"out_dir", o.out_dir}, {"files", files_json},
-                            {"interface", o.manifest.value("interface", Json::object())}});
+    const Json manifest = o.manifest.to_json();
+    outputs_json.push_back({{"lambda", o.lambda}, {"out_dir", o.out_dir}, {"files", manifest.at("outputs")}, {"interface", manifest.at("interface")}});
   }
   Json modules_json = Json::array();
   for (const auto& m : modules) {
@@ -636,7 +541,7 @@ Json CompileReport::to_json() const {
     modules_json.push_back(entry);
   }
   return {{"out_dir", out_dir},
-          {"format", format == OutputFormat::kCheckpoint ? "checkpoint" : "adapter"},
+          {"format", output_format_name(format)},
           {"merged_tensors", merged_tensors},
           {"copied_tensors", copied_tensors},
           {"copied_shards", copied_shards},

@@ -5,7 +5,6 @@
 #include "sparsified.h"
 
 #include <algorithm>
-#include <charconv>
 #include <numeric>
 #include <vector>
 
@@ -13,11 +12,7 @@ namespace pwmerge {
 
 std::string della_window_problem(double density, double epsilon) {
   if (density == 1 || (density - epsilon > 0 && density + epsilon < 1)) return "";
-  auto text = [](double v) {
-    char buf[32];
-    return std::string(buf, std::to_chars(buf, buf + sizeof buf, v).ptr);
-  };
-  return "epsilon = " + text(epsilon) + " with density = " + text(density) +
+  return "epsilon = " + number_text(epsilon) + " with density = " + number_text(density) +
          ": density - epsilon and density + epsilon must both lie in (0, 1) (or density = 1)";
 }
 

@@ -21,12 +21,6 @@ namespace {
 
 using Type = ParameterInfo::Type;
 
-std::string number_text(double v) {
-  char text[32];
-  const auto r = std::to_chars(text, text + sizeof text, v);
-  return std::string(text, r.ptr);
-}
-
 ParameterInfo number(std::string name, double default_value, std::optional<double> minimum, bool minimum_exclusive,
                      std::optional<double> maximum, std::string help) {
   ParameterInfo p;

@@ -11,13 +11,14 @@
 #include <numeric>
 
 namespace pwmerge {
-namespace {
 
 std::string number_text(double v) {
   char buf[64];
   const auto r = std::to_chars(buf, buf + sizeof buf, v);
   return std::string(buf, r.ptr);
 }
+
+namespace {
 
 double parse_double(const std::string& text, const std::string& flag) {
   double value = 0;

@@ -4,6 +4,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/json.h>
+#include <pwmerge/manifest.h>
 
 #include <algorithm>
 #include <filesystem>
@@ -26,18 +27,13 @@ struct ScratchFolder {
 
 }  // namespace
 
-void recompute_output(const CompileRequest& request, const std::string& merged_folder, InputJson manifest, VerifyReport* report) {
-  const std::string manifest_path = (fs::path(merged_folder) / kManifestName).string();
+void recompute_output(const CompileRequest& request, const std::string& merged_folder, const Manifest& manifest, VerifyReport* report) {
   CompileOptions options;
-  const std::string format = json_string(manifest.at("format"), manifest_path, "format");
-  options.format = format == "adapter" ? OutputFormat::kAdapter : OutputFormat::kCheckpoint;
-  const auto dtype = parse_output_dtype(json_string(manifest.at("dtype"), manifest_path, "dtype"));
-  if (!dtype) throw_error(ErrorCategory::kFormat, manifest_path, "field 'dtype' names no output dtype");
-  options.dtype = *dtype;
-  if (const auto it = manifest.find("out_rank"); it != manifest.end())
-    options.out_rank = static_cast<std::int64_t>(json_uint(*it, manifest_path, "out_rank"));
+  options.format = manifest.format;
+  options.dtype = manifest.dtype;
+  options.out_rank = manifest.out_rank;
   CompileRequest again = request;
-  again.lambdas = {json_number(manifest.at("merge").at("lambda"), manifest_path, "merge.lambda")};
+  again.lambdas = {manifest.lambda()};
 
   const fs::path merged = fs::absolute(merged_folder).lexically_normal();
   ScratchFolder scratch{merged.parent_path() / (".pwmerge-recompute-" + merged.filename().string() + "-" + std::to_string(::getpid()))};
@@ -53,13 +49,18 @@ void recompute_output(const CompileRequest& request, const std::string& merged_f
       continue;
     }
     if (f == kManifestName) {
-      InputJson recomputed = read_json_file((scratch.path / f).string());
-      manifest.erase("tool");
-      recomputed.erase("tool");
-      if (manifest != recomputed) {
+      // The documents as written (a key the struct does not know counts too), by value, with
+      // the tool entry aside: another pwmerge version may re-run it.
+      const auto comparable = [](const fs::path& file) {
+        InputJson j = read_json_file(file.string());
+        j.erase("tool");
+        return j;
+      };
+      const InputJson recorded = comparable(merged / f), recomputed = comparable(scratch.path / f);
+      if (recorded != recomputed) {
         std::string first;  // the first top-level entry that differs, to point at the cause
         for (const auto& [key, value] : recomputed.items())
-          if (first.empty() && (!manifest.contains(key) || manifest[key] != value)) first = key;
+          if (first.empty() && (!recorded.contains(key) || recorded.at(key) != value)) first = key;
         report->problems.push_back("recomputed manifest differs from " + f + " in '" + (first.empty() ? "?" : first) +
                                    "' (the tool version aside)" + (first == "inputs" ? ": the inputs given are not the recorded ones" : ""));
       }

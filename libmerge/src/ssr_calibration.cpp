@@ -4,8 +4,6 @@
 
 #include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
-#include <pwmerge/formats/output.h>
-#include <pwmerge/formats/safetensors_writer.h>
 #include <pwmerge/formats/sha256.h>
 
 #include "gemm.h"
@@ -13,7 +11,6 @@
 #include "thread_pool.h"
 
 #include <atomic>
-#include <cstring>
 #include <filesystem>
 #include <future>
 #include <set>
@@ -185,46 +182,16 @@ SsrStatistics load_calibration(const ExpertBank& bank, const std::string& path, 
 }
 
 void write_ssr_statistics(const SsrStatistics& stats, const std::string& path, bool force) {
-  std::error_code ec;
-  if (!force && fs::exists(fs::symlink_status(path, ec))) throw_error(ErrorCategory::kUsage, path, "destination exists; pass --force to replace it");
-  if (stats.modules.empty())
-    throw_error(ErrorCategory::kUsage, path, "no module adapted by two or more experts has calibration inputs: nothing to write");
-  Json ranks = Json::object();
-  std::vector<TensorPlan> plans;
+  // Row-major copies (the file's layout; Eigen's default is column-major): R <= a few hundred.
+  std::vector<std::pair<RowMatrixXd, RowMatrixXd>> row_major;
+  row_major.reserve(stats.modules.size());
+  std::vector<CalibrationStatsModule> modules;
   for (const auto& [module, s] : stats.modules) {
-    const auto r = static_cast<std::uint64_t>(s.g.rows());
-    ranks[module] = r;
-    const std::string prefix = std::string(kCalibStatsPrefix) + module;
-    plans.push_back({prefix + ".G", Dtype::kF64, {r, r}});
-    plans.push_back({prefix + ".Q", Dtype::kF64, {r, r}});
-    plans.push_back({prefix + ".N", Dtype::kI64, {}});
+    const auto& [g, q] = row_major.emplace_back(s.g, s.q);
+    const auto r = static_cast<std::uint64_t>(g.rows());
+    modules.push_back({module, r, {g.data(), static_cast<std::size_t>(g.size())}, {q.data(), static_cast<std::size_t>(q.size())}, s.tokens});
   }
-  const std::map<std::string, std::string> metadata = {{"format", "pt"},
-                                                       {std::string(kCalibKindKey), std::string(kCalibKindStats)},
-                                                       {std::string(kCalibExpertsKey), Json(stats.experts).dump()},
-                                                       {std::string(kCalibDigestsKey), Json(stats.expert_sha256).dump()},
-                                                       {std::string(kCalibRanksKey), ranks.dump()}};
-  const std::string staged = staging_path_for(path);
-  fs::remove(staged, ec);
-  {
-    SafetensorsWriter writer(staged, reference_order(plans), metadata);
-    for (const auto& plan : writer.tensors()) {
-      const std::string_view name = plan.name;
-      const auto dot = name.rfind('.');
-      const SsrModuleStats& s = stats.modules.at(std::string(name.substr(kCalibStatsPrefix.size(), dot - kCalibStatsPrefix.size())));
-      std::vector<std::byte> bytes(plan.byte_size());
-      if (name.substr(dot + 1) == "N") {
-        const auto n = static_cast<std::int64_t>(s.tokens);
-        std::memcpy(bytes.data(), &n, sizeof n);
-      } else {
-        const RowMatrixXd m = name.substr(dot + 1) == "G" ? s.g : s.q;  // row-major, as safetensors stores
-        std::memcpy(bytes.data(), m.data(), bytes.size());
-      }
-      writer.write_tensor(plan.name, bytes);
-    }
-    writer.finish();
-  }
-  rename_into_place(staged, path, force);
+  write_calibration_stats(stats.experts, stats.expert_sha256, modules, path, force);
 }
 
 }  // namespace pwmerge

@@ -8,34 +8,31 @@
 #include <pwmerge/formats/peft.h>
 #include <pwmerge/formats/sha256.h>
 #include <pwmerge/interface.h>
+#include <pwmerge/manifest.h>
 
 #include <filesystem>
 #include <set>
 
-#include "same_file_bytes.h"
+#include "interface_proof.h"
 
 namespace pwmerge {
 namespace fs = std::filesystem;
 namespace {
 
-using detail::same_file_bytes;
-
-void check_listed_files(const InputJson& listed, const std::string& folder, const std::set<std::string>& skip,
-                        const std::string& what, VerifyReport& report) {
+void check_listed_files(const std::vector<FileRecord>& listed, const std::string& folder, const std::string& what, VerifyReport& report) {
   const auto listed_files = regular_files_below(folder);
   std::set<std::string> present(listed_files.begin(), listed_files.end());
-  for (const auto& s : skip) present.erase(s);
+  present.erase(std::string(kManifestName));
   for (const auto& entry : listed) {
-    const std::string path = entry.at("path").get<std::string>();
-    const fs::path full = fs::path(folder) / path;
+    const fs::path full = fs::path(folder) / entry.path;
     report.files_checked += 1;
     std::error_code ec;
-    if (!present.erase(path)) {
-      report.problems.push_back(what + " file " + path + " listed in the manifest is missing");
+    if (!present.erase(entry.path)) {
+      report.problems.push_back(what + " file " + entry.path + " listed in the manifest is missing");
       continue;
     }
-    if (fs::file_size(full, ec) != entry.at("bytes").get<std::uint64_t>() || sha256_file(full.string()) != entry.at("sha256").get<std::string>())
-      report.problems.push_back(what + " file " + path + " does not match its sha256 in the manifest");
+    if (fs::file_size(full, ec) != entry.bytes || sha256_file(full.string()) != entry.sha256)
+      report.problems.push_back(what + " file " + entry.path + " does not match its sha256 in the manifest");
   }
   for (const auto& extra : present) report.problems.push_back(what + " file " + extra + " is not listed in the manifest");
 }
@@ -86,86 +83,64 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
     return report;
   }
   const InterfaceProfile expected = expected_profile(interface_spec, base_folder, merged_folder);
-  InputJson manifest;
+  InputJson document;
   try {
-    manifest = read_json_file(manifest_path.string());
+    document = read_json_file(manifest_path.string());
   } catch (const Error& e) {
     report.problems.push_back(std::string(kManifestName) + " does not parse: " + e.what());
     return report;
   }
+  Manifest manifest;
   try {
-    check_irregular_entries(merged_folder, report);
-    check_listed_files(manifest.at("outputs"), merged_folder, {std::string(kManifestName)}, "output", report);
-    if (manifest.at("inputs").contains("base"))
-      check_listed_files(manifest.at("inputs").at("base").at("files"), base_folder, {std::string(kManifestName)}, "base", report);
-    else
-      report.problems.push_back("the manifest records no base; this output was merged from adapters alone");
-
-    const InputJson& interface = manifest.at("interface");
-    if (interface.at("checks").get<std::string>() != "enforced")
-      report.problems.push_back("the merge ran with the interface checks disabled (--allow-interface-changes)");
-    if (!interface.at("verified").get<bool>())
-      report.problems.push_back("the manifest records that the frozen interface was not preserved");
-    const InterfaceProfile recorded_profile = interface.at("profile").at("name").get<std::string>() == "none"
-                                          ? InterfaceProfile{}
-                                          : parse_profile(interface.at("profile"), manifest_path.string());
-    if (!same_profile(recorded_profile, expected))
-      report.problems.push_back("the manifest records the interface profile '" + recorded_profile.name + "' but the base calls for '" + expected.name +
-                                "' (verify --interface names another)");
-    const InterfaceProfile& profile = expected;  // checked as the base calls for, whatever the manifest says
-    if (!profile.empty()) {
-      const Checkpoint base = Checkpoint::open(base_folder);
-      const bool checkpoint_output = manifest.at("format").get<std::string>() == "checkpoint";
-      if (checkpoint_output) {
-        const Checkpoint merged = Checkpoint::open(merged_folder);
-        for (const auto& shard : base.shards())
-          for (const auto& t : shard.tensors()) {
-            if (!profile.is_frozen_tensor(t.name)) continue;
-            report.frozen_tensors_checked += 1;
-            const TensorLocation* o = merged.find(t.name);
-            if (!o) report.problems.push_back("frozen tensor " + t.name + " is missing from the output");
-            else if (!same_tensor(base, base.at(t.name), merged, *o))
-              report.problems.push_back("frozen tensor " + t.name + " differs from the base");
-          }
-      } else {
-        const PeftAdapter adapter = PeftAdapter::open(merged_folder);
-        for (const auto& m : adapter.modules()) {
-          report.frozen_tensors_checked += 1;
-          if (profile.is_frozen_tensor(m.module + ".weight"))
-            report.problems.push_back("the adapter puts a LoRA on frozen tensor " + m.module + ".weight");
-        }
-      }
-      // Frozen files as the manifest records them: the experts' shared file, or the base's.
-      std::set<std::string> recorded_files;
-      for (const auto& f : interface.value("frozen_files", InputJson::array())) {
-        const std::string file = f.at("name").get<std::string>();
-        const std::string source = f.value("source", std::string("base"));
-        const fs::path o = fs::path(merged_folder) / file;
-        recorded_files.insert(file);
-        report.frozen_files_checked += 1;
-        if (source == "base") {
-          if (!same_file_bytes(fs::path(base_folder) / file, o)) report.problems.push_back("frozen file " + file + " differs from the base's or is missing");
-        } else if (source == "experts") {
-          const std::string digest = f.at("sha256").get<std::string>();
-          if (!fs::exists(o, ec) || sha256_file(o.string()) != digest)
-            report.problems.push_back("frozen file " + file + " differs from the experts' shared file recorded in the manifest or is missing");
-          const InputJson& experts = manifest.at("inputs").at("experts");
-          bool from_first_expert = false;
-          if (!experts.empty())
-            for (const auto& input : experts.at(0).at("files"))
-              from_first_expert = from_first_expert || (input.at("path") == file && input.at("sha256") == digest);
-          if (!from_first_expert) report.problems.push_back("frozen file " + file + " is not the first expert's file recorded among the inputs");
-        } else {
-          report.problems.push_back("frozen file " + file + " has an unknown source '" + source + "' in the manifest");
-        }
-      }
-      for (const auto& file : profile.frozen_files)
-        if (fs::exists(fs::path(base_folder) / file, ec) && !recorded_files.count(file))
-          report.problems.push_back("frozen file " + file + " of the base is not accounted for in the manifest");
-    }
-  } catch (const nlohmann::json::exception& e) {
-    report.problems.push_back(manifest_path.string() + " is malformed: " + e.what());
+    manifest = Manifest::from_json(document, manifest_path.string());
+  } catch (const Error& e) {
+    report.problems.push_back(std::string(kManifestName) + " is malformed: " + e.what());
+    return report;
   }
+  auto add = [&report](std::vector<std::string> found) { report.problems.insert(report.problems.end(), found.begin(), found.end()); };
+  check_irregular_entries(merged_folder, report);
+  check_listed_files(manifest.outputs, merged_folder, "output", report);
+  if (manifest.base_files) check_listed_files(*manifest.base_files, base_folder, "base", report);
+  else report.problems.push_back("the manifest records no base; this output was merged from adapters alone");
+
+  const InterfaceRecord& interface = manifest.interface;
+  if (!interface.checks_enforced) report.problems.push_back("the merge ran with the interface checks disabled (--allow-interface-changes)");
+  if (!interface.verified) report.problems.push_back("the manifest records that the frozen interface was not preserved");
+  if (!same_profile(interface.profile, expected))
+    report.problems.push_back("the manifest records the interface profile '" + interface.profile.name + "' but the base calls for '" + expected.name +
+                              "' (verify --interface names another)");
+  const InterfaceProfile& profile = expected;  // checked as the base calls for, whatever the manifest says
+  if (profile.empty()) return report;
+  const Checkpoint base = Checkpoint::open(base_folder);
+  if (manifest.format == OutputFormat::kCheckpoint) {
+    add(detail::frozen_tensor_problems(profile, base, Checkpoint::open(merged_folder), &report.frozen_tensors_checked));
+  } else {
+    std::vector<std::string> adapted;
+    for (const auto& m : PeftAdapter::open(merged_folder).modules()) adapted.push_back(m.module + ".weight");
+    report.frozen_tensors_checked += adapted.size();
+    add(detail::frozen_lora_problems(profile, adapted));
+  }
+  // Frozen files as the manifest records them: the experts' shared file, or the base's.
+  std::set<std::string> recorded_files;
+  for (const auto& f : interface.frozen_files) {
+    recorded_files.insert(f.name);
+    report.frozen_files_checked += 1;
+    const fs::path output_copy = fs::path(merged_folder) / f.name;
+    if (f.source == FrozenFileSource::kBase) {
+      const fs::path base_copy = fs::path(base_folder) / f.name;
+      if (!fs::exists(base_copy, ec)) report.problems.push_back("frozen file " + f.name + " is recorded as the base's, but the base has none");
+      else add(detail::frozen_file_problems(output_copy, f.name, sha256_file(base_copy.string()), "base's copy"));
+      continue;
+    }
+    add(detail::frozen_file_problems(output_copy, f.name, f.sha256, "experts' copy recorded in the manifest"));
+    bool from_first_expert = false;
+    if (!manifest.experts.empty())
+      for (const auto& input : manifest.experts.front().files) from_first_expert = from_first_expert || (input.path == f.name && input.sha256 == f.sha256);
+    if (!from_first_expert) report.problems.push_back("frozen file " + f.name + " is not the first expert's file recorded among the inputs");
+  }
+  for (const auto& file : profile.frozen_files)
+    if (fs::exists(fs::path(base_folder) / file, ec) && !recorded_files.count(file))
+      report.problems.push_back("frozen file " + file + " of the base is not accounted for in the manifest");
   return report;
 }
 

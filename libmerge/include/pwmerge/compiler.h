@@ -16,7 +16,8 @@
 // Both write pwmerge.json: tool version, merge method and parameters, lambda, sha256 of every
 // input file (the whole base; of each expert the files read) and output file, the interface
 // profile with the digests of every frozen tensor and file (with each file's source, "experts"
-// or "base"), and each module's rank and method diagnostics.
+// or "base"), and each module's rank and method diagnostics (manifest.h defines the file;
+// verify and inspect read it back through the same type).
 //
 // Several lambdas (a sweep) give one complete output per value in OUT/lambda-<value>/, from
 // one computation of every module's update: lambda only scales the final dW. Shards without
@@ -39,6 +40,7 @@
 #include <pwmerge/bank.h>
 #include <pwmerge/interface.h>
 #include <pwmerge/low_rank.h>
+#include <pwmerge/manifest.h>
 #include <pwmerge/merge.h>
 
 #include <functional>
@@ -47,12 +49,6 @@
 #include <vector>
 
 namespace pwmerge {
-
-enum class OutputFormat { kCheckpoint, kAdapter };
-enum class OutputDtype { kBase, kF32, kBF16, kF16 };
-
-std::optional<OutputDtype> parse_output_dtype(const std::string& name);
-const char* output_dtype_name(OutputDtype dtype);
 
 struct CompileOptions {
   std::string out_dir;
@@ -81,24 +77,10 @@ struct CompileRequest {
   std::vector<std::string> other_inputs;
 };
 
-struct ModuleReport {
-  std::string module;
-  std::int64_t rank = 0;                 // rank of the written update (min(m, n) when dense)
-  double dropped_energy_fraction = 0.0;  // adapter output with out_rank
-  Json diagnostics = Json::object();     // the method's per-module numbers
-};
-
-struct OutputFileRecord {
-  std::string path;  // relative to the output folder
-  std::uint64_t bytes = 0;
-  std::string sha256;
-};
-
 struct VariantReport {
   double lambda = 1.0;
   std::string out_dir;
-  std::vector<OutputFileRecord> files;
-  Json manifest;
+  Manifest manifest;  // as written to its pwmerge.json
 };
 
 struct CompileReport {
@@ -115,7 +97,5 @@ struct CompileReport {
 using ProgressCallback = std::function<void(std::size_t done, std::size_t total)>;
 
 CompileReport compile(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress = {});
-
-inline constexpr std::string_view kManifestName = "pwmerge.json";
 
 }  // namespace pwmerge

@@ -129,6 +129,8 @@ std::vector<double> parse_number_list(const std::string& text, const std::string
 // "0.1,0.5,0.8" (no repeats) or "START:STOP:STEP" (inclusive of STOP up to rounding) -> values; throws
 // kUsage naming `flag` on anything else.
 std::vector<double> parse_lambda_list(const std::string& text, const std::string& flag);
+// The shortest decimal that reads back as `v` ("0.8", "1e-05"), locale-free.
+std::string number_text(double v);
 // The folder name of one value in a sweep: "lambda-0.8" (shortest round-trip decimal).
 std::string lambda_folder_name(double lambda);
 

@@ -22,6 +22,7 @@
 
 #include <pwmerge/compiler.h>
 #include <pwmerge/formats/json.h>
+#include <pwmerge/manifest.h>
 
 #include <string>
 #include <vector>
@@ -43,10 +44,10 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
 
 // Runs `request` (the bank, base, interface and the Merge rebuilt from the manifest's record;
 // its lambdas are ignored) with the format, dtype, out_rank and lambda that `manifest` (the
-// parsed pwmerge.json of `merged_folder`) records, into a scratch folder beside it, then compares: the same file list, every
-// file byte for byte, pwmerge.json by value with its "tool" entry aside (another pwmerge
-// version may re-run it). Each difference is appended to `report` naming the file; the
+// pwmerge.json of `merged_folder`) records, into a scratch folder beside it, then compares:
+// the same file list, every file byte for byte, pwmerge.json by value with its "tool" entry
+// aside (another pwmerge version may re-run it). Each difference is appended to `report` naming the file; the
 // scratch folder is removed whatever happens. Throws what compile() throws.
-void recompute_output(const CompileRequest& request, const std::string& merged_folder, InputJson manifest, VerifyReport* report);
+void recompute_output(const CompileRequest& request, const std::string& merged_folder, const Manifest& manifest, VerifyReport* report);
 
 }  // namespace pwmerge

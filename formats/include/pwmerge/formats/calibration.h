@@ -8,7 +8,8 @@
 //                             policy ran with expert <expert> (its name, PeftAdapter::name()).
 //   __metadata__ optional; "pwmerge.kind", when present, is "ssr-raw".
 //   The same (module, expert) may appear in several files: their rows add up.
-// Reduced statistics (what `pwmerge calib reduce` writes), per module adapted by >= 2 experts:
+// Reduced statistics (what `pwmerge calib reduce` writes with write_calibration_stats), per
+// module adapted by >= 2 experts:
 //   ssr.<module>.G   F64 [R, R]      sum over all tokens of z z^T, z = A_c x
 //   ssr.<module>.Q   F64 [R, R]      block row k: sum over expert k's tokens of (A_k x) z^T
 //   ssr.<module>.N   I64 [] or [1]   the number of tokens, >= 1
@@ -84,6 +85,21 @@ struct CalibrationBinding {
   std::vector<std::string> expert_sha256;
   std::map<std::string, std::uint64_t> ranks;
 };
+
+// One module's reduced statistics, viewed in the caller's memory (R*R doubles each, row-major).
+struct CalibrationStatsModule {
+  std::string module;
+  std::uint64_t rank = 0;
+  std::span<const double> g, q;
+  std::uint64_t tokens = 0;
+};
+
+// Writes a statistics file: the three tensors of every module (the reference writer's order),
+// __metadata__ binding it to the experts and their digests (and the modules' ranks), into
+// a hidden sibling that is fsynced and renamed into place. kUsage when `path` exists and not
+// `force`, or when there is no module to write.
+void write_calibration_stats(const std::vector<std::string>& experts, const std::vector<std::string>& expert_sha256,
+                             const std::vector<CalibrationStatsModule>& modules, const std::string& path, bool force);
 
 class CalibrationFile {
  public:
