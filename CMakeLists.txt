@@ -37,6 +37,7 @@ if(NOT TARGET PWMERGE::OpenBLAS)
 endif()
 find_package(LCM REQUIRED)
 find_package(RE2 REQUIRED)
+find_package(yaml-cpp 0.7 REQUIRED CONFIG)
 
 include(PwmergeWarnings)
 
@@ -73,6 +74,7 @@ endif()
 
 add_subdirectory(formats)
 add_subdirectory(libmerge)
+add_subdirectory(recipe)
 add_subdirectory(serve)
 add_subdirectory(cli)
 

@@ -7,9 +7,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/interface.h>
 #include <pwmerge/methods.h>
-#include <pwmerge/formats/sha256.h>
 #include <pwmerge/ssr.h>
-#include <pwmerge/static_merge.h>
 
 #include <cstdio>
 #include <map>
@@ -55,25 +53,12 @@ int run_static(const StaticArgs& args) {
   const ExpertBank& bank = *in.bank;
   CompileRequest request = in.request();
   const double load_s = clock.seconds();
-  if (!args.calib.empty()) request.other_inputs.push_back(args.calib);
-  SsrStatistics ssr_stats;
-  std::unique_ptr<Merge> method;
-  if (merge.method == MergeMethod::kSSR) {
-    CalibrationKind kind = CalibrationKind::kRaw;
-    {
-      ProgressBar bar("calibration modules");
-      ssr_stats = load_calibration(bank, args.calib, compile_options.threads, &kind, [&bar](std::size_t done, std::size_t total) {
-        throw_if_interrupted();
-        bar.update(done, total);
-      });
-    }
-    method = make_ssr_merge(bank, ssr_stats, merge,
-                            {{"file", std::filesystem::path(args.calib).filename().string()},
-                             {"kind", calibration_kind_name(kind)},
-                             {"sha256", sha256_file(args.calib)}});
-  } else {
-    method = make_static_merge(bank, merge, in.base_ptr());
+  std::optional<CalibrationInput> calibration;
+  if (!args.calib.empty()) {
+    request.other_inputs.push_back(args.calib);
+    calibration.emplace(args.calib);
   }
+  const std::unique_ptr<Merge> method = make_merge(in, merge, calibration ? &*calibration : nullptr, compile_options.threads);
   request.merge = method.get();
   request.lambdas = merge.lambdas;
   Json parameters = method->record();

@@ -75,5 +75,6 @@ Command add_route(CLI::App& app);
 Command add_calib(CLI::App& app);
 Command add_methods(CLI::App& app);
 Command add_serve(CLI::App& app);
+Command add_run(CLI::App& app);
 
 }  // namespace pwmerge::cli

@@ -2,9 +2,12 @@
 
 #include "common.h"
 
+#include <pwmerge/error.h>
 #include <pwmerge/formats/limits.h>
 #include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/hf_cache.h>
+#include <pwmerge/formats/sha256.h>
+#include <pwmerge/static_merge.h>
 
 #include <filesystem>
 
@@ -63,6 +66,30 @@ CompileRequest BankInputs::request() const {
   r.interface_checks_disabled = interface_checks_disabled;
   r.other_inputs = listed_folders;
   return r;
+}
+
+const SsrStatistics& CalibrationInput::statistics(const ExpertBank& bank, unsigned threads) {
+  if (!stats_) {
+    ProgressBar bar("calibration modules");
+    stats_ = load_calibration(bank, path_, threads, &kind_, [&bar](std::size_t done, std::size_t total) {
+      throw_if_interrupted();
+      bar.update(done, total);
+    });
+    sha256_ = sha256_file(path_);
+  }
+  return *stats_;
+}
+
+Json CalibrationInput::record() const {
+  PWM_ASSERT(stats_.has_value());
+  return {{"file", std::filesystem::path(path_).filename().string()}, {"kind", calibration_kind_name(kind_)}, {"sha256", sha256_}};
+}
+
+std::unique_ptr<Merge> make_merge(const BankInputs& in, const MergeOptions& options, CalibrationInput* calibration, unsigned threads) {
+  if (options.method != MergeMethod::kSSR) return make_static_merge(*in.bank, options, in.base_ptr());
+  if (!calibration) throw UsageError("--method ssr needs calibration data: --calib FILE");
+  const SsrStatistics& stats = calibration->statistics(*in.bank, threads);
+  return make_ssr_merge(*in.bank, stats, options, calibration->record());
 }
 
 void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required) {

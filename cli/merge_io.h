@@ -6,6 +6,8 @@
 #include <pwmerge/bank.h>
 #include <pwmerge/compiler.h>
 #include <pwmerge/interface.h>
+#include <pwmerge/operators.h>
+#include <pwmerge/ssr.h>
 
 #include <CLI/CLI.hpp>
 
@@ -44,6 +46,25 @@ struct BankInputs {
 // so an expert that touches the action interface is reported as exactly that.
 // `validate_count` sees the number of expert folders first (a usage error is cheaper then).
 BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::size_t)>& validate_count = {});
+
+// SSR's calibration file, loaded on first use and shared by every ssr merge of one run.
+class CalibrationInput {
+ public:
+  explicit CalibrationInput(std::string path) : path_(std::move(path)) {}
+  const std::string& path() const { return path_; }
+  const SsrStatistics& statistics(const ExpertBank& bank, unsigned threads);
+  Json record() const;  // the manifest's "calibration": file name, kind, sha256
+
+ private:
+  std::string path_;
+  std::optional<SsrStatistics> stats_;
+  CalibrationKind kind_ = CalibrationKind::kRaw;
+  std::string sha256_;
+};
+
+// The Merge `options` name over `in`; ssr reads `calibration` (UsageError when there is none).
+// The Merge refers to `in` and to the calibration's statistics: both outlive it.
+std::unique_ptr<Merge> make_merge(const BankInputs& in, const MergeOptions& options, CalibrationInput* calibration, unsigned threads);
 
 struct OutputArgs {
   std::string out;

@@ -6,7 +6,7 @@ packages=(
   build-essential cmake git
   libeigen3-dev libsuitesparse-dev libopenblas-dev
   liblcm-dev liblcm-bin
-  libcli11-dev nlohmann-json3-dev libssl-dev libre2-dev
+  libcli11-dev nlohmann-json3-dev libssl-dev libre2-dev libyaml-cpp-dev
   libgtest-dev libgmock-dev libbenchmark-dev
 )
 missing=()

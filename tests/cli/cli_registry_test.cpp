@@ -51,13 +51,6 @@ class RegistryMethods : public ::testing::TestWithParam<std::string> {
 };
 std::unique_ptr<TempDir> RegistryMethods::dir_;
 
-// Every regular file of two folders, byte for byte.
-void expect_same_tree(const std::string& a, const std::string& b) {
-  const auto files = regular_files_below(a);
-  ASSERT_EQ(files, regular_files_below(b));
-  for (const auto& f : files) EXPECT_EQ(read_file(a + "/" + f), read_file(b + "/" + f)) << f;
-}
-
 TEST_P(RegistryMethods, CompilesVerifiesAndIsIndependentOfTheThreadCount) {
   const MethodInfo& m = *find_merge_method(GetParam());
   const std::string out = *dir_ / m.name;

@@ -1,6 +1,9 @@
 #include "util/test_util.h"
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/folder.h>
+
+#include <gtest/gtest.h>
 
 #include <cstdio>
 #include <cstdlib>
@@ -121,5 +124,11 @@ int run_cli(const std::string& args, std::string* out, std::string* err) {
   return WIFEXITED(status) ? WEXITSTATUS(status) : 128;
 }
 #endif
+
+void expect_same_tree(const std::string& a, const std::string& b) {
+  const auto files = regular_files_below(a);
+  ASSERT_EQ(files, regular_files_below(b)) << a << " vs " << b;
+  for (const auto& f : files) EXPECT_EQ(read_file(a + "/" + f), read_file(b + "/" + f)) << f;
+}
 
 }  // namespace pwmerge::test

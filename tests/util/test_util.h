@@ -65,4 +65,7 @@ Caught catch_error(const std::function<void()>& f);
 // Runs the pwmerge CLI with `args`; returns the exit code and fills stdout/stderr.
 int run_cli(const std::string& args, std::string* out = nullptr, std::string* err = nullptr);
 
+// Every regular file of two folders, byte for byte (gtest expectations naming the file).
+void expect_same_tree(const std::string& a, const std::string& b);
+
 }  // namespace pwmerge::test

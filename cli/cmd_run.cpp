@@ -1,0 +1,204 @@
+// pwmerge run — every merge of a recipe (pwmerge/recipe.h), or the shard of them a job array
+// assigns to this process.
+//
+// Before any merge: the recipe parses, the bank opens (every expert, the base, the shared
+// interface, aligned shapes), every unit's options are valid for this bank, ssr units have a
+// calibration file that fits it, and every destination is free or already complete. --plan
+// stops there and prints the grid.
+//
+// A unit is complete when each of its folders holds a pwmerge.json recording the same merge
+// (method, parameters, experts, lambda) whose listed output files are all present with their
+// sizes and sha256: a re-submitted job array skips it. Without --force any other occupied
+// destination is refused.
+#include "common.h"
+#include "merge_io.h"
+
+#include <pwmerge/compiler.h>
+#include <pwmerge/error.h>
+#include <pwmerge/formats/folder.h>
+#include <pwmerge/formats/sha256.h>
+#include <pwmerge/manifest.h>
+#include <pwmerge/recipe.h>
+
+#include <cstdio>
+#include <filesystem>
+
+namespace pwmerge::cli {
+namespace {
+namespace fs = std::filesystem;
+
+struct RunArgs {
+  std::string recipe;
+  bool plan = false;
+  std::string shard = "0/1";
+  bool force = false;
+  std::optional<unsigned> threads;
+  bool json = false;
+};
+
+BankArgs bank_args_of(const Recipe& recipe) {
+  BankArgs args;
+  args.base = recipe.base;
+  for (const auto& e : recipe.experts) args.experts.push_back(e.name.empty() ? e.path : e.name + "=" + e.path);
+  args.experts_dir = recipe.experts_dir;
+  args.interface = recipe.interface;
+  args.allow_interface_changes = recipe.allow_interface_changes;
+  return args;
+}
+
+// Whether `folder` already holds this merge, complete and intact.
+bool holds_merge(const fs::path& folder, const Json& merge_record) {
+  std::error_code ec;
+  if (!fs::exists(folder / kManifestName, ec)) return false;
+  Manifest m;
+  try {
+    m = read_manifest(folder.string());
+  } catch (const Error&) {
+    return false;
+  }
+  if (InputJson(m.merge) != InputJson(merge_record)) return false;
+  for (const auto& f : m.outputs) {
+    const fs::path file = folder / f.path;
+    if (!fs::is_regular_file(file, ec) || fs::file_size(file, ec) != f.bytes || sha256_file(file.string()) != f.sha256) return false;
+  }
+  return true;
+}
+
+struct PlannedUnit {
+  const RecipeUnit* unit;
+  std::size_t index;
+  std::unique_ptr<Merge> merge;
+  bool complete = false;
+  std::uint64_t output_bytes = 0;  // per folder
+};
+
+// Bytes one output of `merge` takes: a checkpoint is the base in the output dtype; an adapter
+// its factors in f32 (the configs and frozen files aside).
+std::uint64_t output_bytes(const BankInputs& in, const Merge& merge, const Recipe& recipe) {
+  std::uint64_t total = 0;
+  if (recipe.output.format == OutputFormat::kAdapter) {
+    for (const auto& m : in.bank->modules()) {
+      auto rank = static_cast<std::uint64_t>(merge.rank(m));
+      if (recipe.output.out_rank) rank = std::min<std::uint64_t>(rank, static_cast<std::uint64_t>(*recipe.output.out_rank));
+      total += rank * (m.rows + m.cols) * 4;
+    }
+    return total;
+  }
+  for (const auto& shard : in.base->shards())
+    for (const auto& t : shard.tensors()) total += t.byte_size();
+  return total;
+}
+
+std::string size_text(std::uint64_t bytes) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.1f MB", static_cast<double>(bytes) / 1e6);
+  return buf;
+}
+
+int run_recipe(const RunArgs& args) {
+  Stopwatch clock;
+  const auto [shard, shards] = parse_shard(args.shard);
+  const Recipe recipe = parse_recipe(args.recipe);
+  BankInputs in = open_bank_inputs(bank_args_of(recipe));
+  const ExpertBank& bank = *in.bank;
+  const unsigned threads = args.threads.value_or(recipe.output.threads);
+
+  CompileOptions compile_template;
+  compile_template.format = recipe.output.format;
+  compile_template.dtype = recipe.output.dtype;
+  compile_template.out_rank = recipe.output.out_rank;
+  compile_template.threads = threads;
+  compile_template.force = args.force;
+  compile_template.out_dir = recipe.output.dir;
+  std::string error;
+  if (!compile_template.is_valid(in.base.has_value(), &error)) throw_error(ErrorCategory::kConfig, recipe.source, "output: " + error);
+
+  std::optional<CalibrationInput> calibration;
+  if (!recipe.calibration.empty()) calibration.emplace(recipe.calibration);
+  std::vector<PlannedUnit> plan;
+  for (std::size_t i = 0; i < recipe.units.size(); ++i) {
+    if (!in_shard(i, shard, shards)) continue;
+    const RecipeUnit& unit = recipe.units[i];
+    const std::string where = recipe.source + ":" + std::to_string(unit.line);
+    if (!unit.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, where, error);
+    if (unit.options.method == MergeMethod::kSSR && !calibration)
+      throw_error(ErrorCategory::kConfig, where, "an ssr merge needs calibration data: calibration: FILE at the top of the recipe");
+    PlannedUnit p{&unit, i, make_merge(in, unit.options, calibration ? &*calibration : nullptr, threads)};
+    p.output_bytes = output_bytes(in, *p.merge, recipe);
+    p.complete = true;
+    const std::vector<std::string> folders = unit.folders();  // one per lambda
+    for (std::size_t k = 0; k < folders.size(); ++k) {
+      const fs::path destination = fs::path(recipe.output.dir) / folders[k];
+      Json record = p.merge->record();
+      record["lambda"] = unit.options.lambdas[k];
+      const bool done = holds_merge(destination, record);
+      p.complete = p.complete && done;
+      std::error_code ec;
+      if (!done && !args.force && fs::exists(fs::symlink_status(destination, ec)))
+        throw_error(ErrorCategory::kUsage, destination.string(),
+                    "exists and does not hold this merge complete; pass --force to replace it (" + where + ")");
+    }
+    plan.push_back(std::move(p));
+  }
+
+  const std::size_t to_run = static_cast<std::size_t>(std::count_if(plan.begin(), plan.end(), [](const PlannedUnit& p) { return !p.complete; }));
+  Json units = Json::array();
+  for (const auto& p : plan) {
+    units.push_back({{"unit", p.index}, {"name", p.unit->name}, {"line", p.unit->line}, {"method", method_name(p.unit->options.method)},
+                     {"folders", p.unit->folders()}, {"output_bytes", p.output_bytes}, {"complete", p.complete}});
+    if (!args.json)
+      std::printf("%s unit %zu %-40s %zu output%s of %s%s\n", args.plan ? "plan" : "run ", p.index, p.unit->name.c_str(),
+                  p.unit->folders().size(), p.unit->folders().size() == 1 ? "" : "s", size_text(p.output_bytes).c_str(),
+                  p.complete ? " (complete: skipped)" : "");
+  }
+  if (args.plan) {
+    if (args.json) std::printf("%s\n", Json({{"command", "run"}, {"plan", true}, {"shard", args.shard}, {"units", units}}).dump(2).c_str());
+    return kExitOk;
+  }
+  log_line("recipe " + args.recipe + ": " + std::to_string(to_run) + " of " + std::to_string(plan.size()) + " units to merge (shard " + args.shard +
+           ", " + std::to_string(recipe.units.size()) + " units in all)");
+  if (to_run > 0) fs::create_directories(recipe.output.dir);
+  for (std::size_t u = 0; u < plan.size(); ++u) {
+    PlannedUnit& p = plan[u];
+    if (p.complete) continue;
+    Stopwatch unit_clock;
+    CompileRequest request = in.request();
+    if (calibration) request.other_inputs.push_back(calibration->path());
+    request.other_inputs.push_back(recipe.source);
+    request.merge = p.merge.get();
+    request.lambdas = p.unit->options.lambdas;
+    CompileOptions options = compile_template;
+    options.out_dir = (fs::path(recipe.output.dir) / p.unit->name).string();
+    options.force = true;  // checked above: the destination is free, or replacing it was asked for
+    log_line("merging " + p.unit->name + " (" + method_name(p.unit->options.method) + ", " + std::to_string(bank.size()) + " experts) into " +
+             options.out_dir);
+    {
+      ProgressBar bar(p.unit->name);
+      compile(request, options, [&bar](std::size_t done, std::size_t total) {
+        throw_if_interrupted();
+        bar.update(done, total);
+      });
+    }
+    units[u]["timings"] = unit_clock.use().to_json();
+  }
+  if (args.json) std::printf("%s\n", Json({{"command", "run"}, {"shard", args.shard}, {"units", units}, {"timings", clock.use().to_json()}}).dump(2).c_str());
+  else std::printf("ran %zu units (%zu already complete) in %.2f s\n", to_run, plan.size() - to_run, clock.seconds());
+  return kExitOk;
+}
+
+}  // namespace
+
+Command add_run(CLI::App& app) {
+  auto* cmd = app.add_subcommand("run", "Run every merge of a YAML recipe (a grid when parameters are lists), or one shard of them");
+  auto args = std::make_shared<RunArgs>();
+  cmd->add_option("recipe", args->recipe, "The recipe (YAML)")->required();
+  cmd->add_flag("--plan", args->plan, "Check everything that can be checked without merging, print the grid, write nothing");
+  cmd->add_option("--shard", args->shard, "I/N: run only the units numbered I mod N (0 <= I < N), e.g. a job array's index and count")
+      ->capture_default_str();
+  cmd->add_flag("--force", args->force, "Replace destinations that exist but do not hold their merge complete");
+  cmd->add_option("--threads", args->threads, "Worker threads (0 = all cores), over the recipe's output.threads");
+  cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
+  return {cmd, [args] { return run_recipe(*args); }};
+}
+
+}  // namespace pwmerge::cli

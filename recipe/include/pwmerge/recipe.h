@@ -1,0 +1,102 @@
+// pwmerge/recipe.h — a merge kept as a YAML file, and the grid of points it expands to.
+//
+//   base: bank/base                      # a folder or an offline Hub id; optional for adapter output
+//   experts:                             # a path, or {name, path, weight}
+//     - {name: pick-cup, path: runs/pick-cup, weight: 1.0}
+//     - runs/open-drawer
+//   experts_dir: bank/experts            # instead of experts: its subfolders, name order
+//   interface: auto                      # auto | none | gr00t-n1.5 | a profile file
+//   allow_interface_changes: false
+//   calibration: bank/calib.safetensors  # ssr entries
+//   output: {dir: merged, format: checkpoint, dtype: base, out_rank: 8, threads: 0}
+//   merges:
+//     - method: ties
+//       lambda: [0.6, 0.8, 1.0]          # a list is a grid axis
+//       density: [0.1, 0.2]
+//     - {method: tsv, lambda: 0.3}
+//
+// Every static method of the registry (methods.h) and every parameter it takes may appear in a
+// merge entry, under its library name (`common_fraction`, `sign_method`). Relative paths are
+// relative to the recipe's folder.
+//
+// Grid. A list-valued parameter is an axis; an entry expands to the Cartesian product of its
+// axes, the first axis in registry parameter order varying slowest. lambda is applied after the
+// merge, so the points of one entry that differ only in lambda are one *unit*: one computation
+// of the update, one output per value (as `static --lambda a,b` does).
+//
+// Names. A unit's folder is output.dir / NAME, NAME = the method, then "-<parameter>-<value>"
+// for every parameter the entry sets other than lambda, in registry order (kebab-case names,
+// numbers in shortest round-trip form), then "-lambda-<value>" when the entry sets a single
+// lambda. An entry listing several lambdas writes NAME/lambda-<value>/ per value. Two units
+// with one name are refused naming both lines.
+//
+// Shards. Units are numbered in recipe order (entries in file order, each entry's product in
+// the order above) from 0; shard I of N (0 <= I < N) computes the units whose number is I mod N.
+//
+// Contract
+//  * parse_recipe() refuses, as kConfig naming "FILE:LINE" and the key: YAML that does not
+//    parse, an unknown or repeated key, a wrong type, a parameter the method does not take, a
+//    value out of its range (the registry's message), an empty list, a method not run by
+//    `pwmerge static`. Values are parsed exactly (no locale, no YAML 1.1 "yes").
+//  * Nothing is opened but the recipe itself: whether inputs exist and agree is the runner's
+//    --plan (cli/cmd_run.cpp), which needs the bank.
+#pragma once
+
+#include <pwmerge/manifest.h>
+#include <pwmerge/operators.h>
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace pwmerge {
+
+struct RecipeExpert {
+  std::string name;  // "" = the adapter's own name (PeftAdapter::name())
+  std::string path;  // absolute, or a Hub id
+  std::optional<double> weight;
+  int line = 0;
+};
+
+struct RecipeOutput {
+  std::string dir;  // absolute
+  OutputFormat format = OutputFormat::kCheckpoint;
+  OutputDtype dtype = OutputDtype::kBase;
+  std::optional<std::int64_t> out_rank;
+  unsigned threads = 0;
+};
+
+// One computation: a method with one value per parameter, and the lambdas it is written at.
+struct RecipeUnit {
+  std::size_t entry = 0;  // index into the recipe's merges
+  int line = 0;           // of the entry
+  MergeOptions options;   // lambdas included; weights from the experts where the method takes them
+  std::string name;       // folder name under output.dir
+  bool lambda_subfolders = false;  // the entry lists several lambdas: NAME/lambda-<value>/
+  std::vector<std::string> folders() const;  // the output folders, relative to output.dir
+};
+
+struct Recipe {
+  std::string source;  // the recipe file
+  std::string base;    // absolute path, Hub id, or "" (none)
+  std::vector<RecipeExpert> experts;
+  std::string experts_dir;  // absolute, or ""
+  std::string interface = "auto";
+  bool allow_interface_changes = false;
+  std::string calibration;  // absolute, or ""
+  RecipeOutput output;
+  std::vector<RecipeUnit> units;  // the expanded grid, in unit order
+};
+
+// Reads and validates RECIPE (see above). With an experts list every unit's options are also
+// checked against the bank size (MergeOptions::is_valid); with experts_dir the runner does it.
+Recipe parse_recipe(const std::string& path);
+
+// Whether unit `index` belongs to shard `shard` of `shards`.
+inline bool in_shard(std::size_t index, std::size_t shard, std::size_t shards) { return index % shards == shard; }
+
+// "2/5" -> {2, 5}; kUsage unless 0 <= I < N.
+std::pair<std::size_t, std::size_t> parse_shard(const std::string& text);
+
+}  // namespace pwmerge

@@ -1,0 +1,323 @@
+#include <pwmerge/recipe.h>
+
+#include <pwmerge/error.h>
+#include <pwmerge/methods.h>
+
+#include <yaml-cpp/yaml.h>
+
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+#include <filesystem>
+#include <map>
+#include <set>
+
+namespace pwmerge {
+namespace fs = std::filesystem;
+namespace {
+
+// Reads one recipe file, naming FILE:LINE and the key in every refusal.
+class RecipeReader {
+ public:
+  explicit RecipeReader(std::string source) : source_(std::move(source)), folder_(fs::absolute(source_).parent_path()) {}
+
+  [[noreturn]] void fail(const YAML::Node& at, const std::string& key, const std::string& what) const { fail(at.Mark(), key, what); }
+  [[noreturn]] void fail(const YAML::Mark& mark, const std::string& key, const std::string& what) const {
+    const std::string where = mark.is_null() ? source_ : source_ + ":" + std::to_string(mark.line + 1);
+    throw_error(ErrorCategory::kConfig, where, (key.empty() ? "" : "key '" + key + "': ") + what);
+  }
+
+  // The entries of a mapping, refusing repeated keys and keys outside `allowed`.
+  std::vector<std::pair<std::string, YAML::Node>> mapping(const YAML::Node& node, const std::string& key, const std::set<std::string>& allowed) const {
+    if (!node.IsMap()) fail(node, key, "must be a mapping of keys to values");
+    std::vector<std::pair<std::string, YAML::Node>> out;
+    std::set<std::string> seen;
+    for (const auto& kv : node) {
+      if (!kv.first.IsScalar()) fail(kv.first, key, "keys must be plain names");
+      const std::string name = kv.first.Scalar();
+      if (!seen.insert(name).second) fail(kv.first, name, "is given twice");
+      if (!allowed.count(name)) fail(kv.first, name, "is not a recipe key here (expected one of " + list(allowed) + ")");
+      out.emplace_back(name, kv.second);
+    }
+    return out;
+  }
+
+  const std::string& scalar(const YAML::Node& node, const std::string& key) const {
+    if (!node.IsScalar()) fail(node, key, "must be a single value");
+    return node.Scalar();
+  }
+  std::string text(const YAML::Node& node, const std::string& key) const {
+    const std::string& s = scalar(node, key);
+    if (s.empty()) fail(node, key, "must not be empty");
+    return s;
+  }
+  double number(const YAML::Node& node, const std::string& key) const {
+    const std::string& s = scalar(node, key);
+    double v = 0;
+    const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+    if (s.empty() || r.ec != std::errc() || r.ptr != s.data() + s.size() || !std::isfinite(v))
+      fail(node, key, "must be a finite number, got '" + s + "'");
+    return v;
+  }
+  std::uint64_t integer(const YAML::Node& node, const std::string& key) const {
+    const std::string& s = scalar(node, key);
+    std::uint64_t v = 0;
+    const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+    if (s.empty() || r.ec != std::errc() || r.ptr != s.data() + s.size()) fail(node, key, "must be a non-negative integer, got '" + s + "'");
+    return v;
+  }
+  bool boolean(const YAML::Node& node, const std::string& key) const {
+    const std::string& s = scalar(node, key);
+    if (s != "true" && s != "false") fail(node, key, "must be true or false, got '" + s + "'");
+    return s == "true";
+  }
+  // A value or a list of values (a grid axis), each read by `one`.
+  template <typename T, typename F>
+  std::vector<T> axis(const YAML::Node& node, const std::string& key, F one) const {
+    if (!node.IsSequence()) return {one(node)};
+    if (node.size() == 0) fail(node, key, "is an empty list");
+    std::vector<T> values;
+    for (const auto& item : node) values.push_back(one(item));
+    return values;
+  }
+  // A path as written, made absolute against the recipe's folder.
+  std::string path(const YAML::Node& node, const std::string& key) const { return (folder_ / text(node, key)).lexically_normal().string(); }
+  // A path, or a Hub id (org/name[@rev], one slash) when no such path exists: kept as written.
+  std::string model(const YAML::Node& node, const std::string& key) const {
+    const std::string s = text(node, key);
+    std::error_code ec;
+    const bool hub_like = std::count(s.begin(), s.end(), '/') == 1 && s.front() != '.' && s.front() != '/';
+    return hub_like && !fs::exists(folder_ / s, ec) ? s : path(node, key);
+  }
+
+  const std::string& source() const { return source_; }
+
+ private:
+  static std::string list(const std::set<std::string>& names) {
+    std::string out;
+    for (const auto& n : names) out += (out.empty() ? "" : ", ") + n;
+    return out;
+  }
+  std::string source_;
+  fs::path folder_;
+};
+
+// One value of a merge parameter, as the registry types it.
+struct ParameterValue {
+  double number = 0;
+  std::string choice;
+  std::uint64_t integer = 0;
+};
+
+void apply(MergeOptions& options, const ParameterInfo& p, const ParameterValue& v) {
+  if (p.name == "space") options.space = parse_space(v.choice);
+  else if (p.type == ParameterInfo::Type::kChoice) PWM_ASSERT(set_choice(options, p.name, v.choice));
+  else if (p.type == ParameterInfo::Type::kInteger) options.seed = v.integer;
+  else options.*numeric_option(p.name) = v.number;
+}
+
+std::string value_text(const ParameterInfo& p, const ParameterValue& v) {
+  if (p.type == ParameterInfo::Type::kChoice) return v.choice;
+  if (p.type == ParameterInfo::Type::kInteger) return std::to_string(v.integer);
+  return number_text(v.number);
+}
+
+std::string kebab(std::string name) {
+  for (auto& c : name)
+    if (c == '_') c = '-';
+  return name;
+}
+
+struct Axis {
+  const ParameterInfo* parameter;
+  std::vector<ParameterValue> values;
+};
+
+// The units of one merge entry: the product of its axes, the first axis slowest.
+void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t index, const std::vector<double>& weights,
+                  std::optional<std::size_t> expert_count, Recipe& recipe) {
+  if (!entry.IsMap()) in.fail(entry, "merges[]", "must be a mapping with a method");
+  const YAML::Node keys_node = entry["method"];
+  if (!keys_node) in.fail(entry, "method", "is missing: every merge entry names its method");
+  const std::string method_name_text = in.text(keys_node, "method");
+  const MethodInfo* method = find_merge_method(method_name_text);
+  if (!method) in.fail(keys_node, "method", "'" + method_name_text + "' is not a merge method (`pwmerge methods` lists them)");
+  if (method->command != "static")
+    in.fail(keys_node, "method", "'" + method->name + "' is run by `pwmerge " + method->command + "`, which recipes do not run yet");
+  std::set<std::string> allowed = {"method"};
+  for (const auto& p : method->parameters)
+    if (p != "weights") allowed.insert(p);
+  std::vector<Axis> axes;
+  std::vector<double> lambdas = {1.0};
+  bool lambda_given = false;
+  for (const auto& [key, value] : in.mapping(entry, "merges[]", allowed)) {
+    if (key == "method") continue;
+    if (key == "lambda") {
+      lambdas = in.axis<double>(value, key, [&](const YAML::Node& n) { return in.number(n, key); });
+      lambda_given = true;
+      std::set<double> distinct(lambdas.begin(), lambdas.end());
+      if (distinct.size() != lambdas.size()) in.fail(value, key, "lists a value twice");
+      continue;
+    }
+    const ParameterInfo& p = *find_merge_parameter(key);
+    Axis a{&p, {}};
+    a.values = in.axis<ParameterValue>(value, key, [&](const YAML::Node& n) {
+      ParameterValue v;
+      if (p.type == ParameterInfo::Type::kChoice) {
+        v.choice = in.text(n, key);
+        if (std::find(p.choices.begin(), p.choices.end(), v.choice) == p.choices.end()) in.fail(n, key, "'" + v.choice + "' is not one of " + p.range_text());
+        if (p.name == "space" && std::find(method->spaces.begin(), method->spaces.end(), v.choice) == method->spaces.end())
+          in.fail(n, key, method->name + " does not run in space " + v.choice);
+      } else if (p.type == ParameterInfo::Type::kInteger) {
+        v.integer = in.integer(n, key);
+      } else {
+        v.number = in.number(n, key);
+        if (const std::string problem = p.check(v.number); !problem.empty()) in.fail(n, key, problem);
+      }
+      return v;
+    });
+    axes.push_back(std::move(a));
+  }
+  // Registry parameter order, whatever the order of the keys in the file.
+  std::vector<std::string> order;
+  for (const auto& p : merge_parameters()) order.push_back(p.name);
+  std::sort(axes.begin(), axes.end(), [&](const Axis& a, const Axis& b) {
+    return std::find(order.begin(), order.end(), a.parameter->name) < std::find(order.begin(), order.end(), b.parameter->name);
+  });
+  const bool takes_weights = method->takes("weights");
+  const bool weighted = std::any_of(weights.begin(), weights.end(), [](double w) { return w != 1.0; });
+  if (weighted && !takes_weights) in.fail(keys_node, "method", method->name + " takes no expert weights, but the experts list weights other than 1");
+
+  std::vector<std::size_t> at(axes.size(), 0);
+  while (true) {
+    RecipeUnit unit;
+    unit.entry = index;
+    unit.line = entry.Mark().line + 1;
+    unit.options.method = *method->method;
+    unit.options.lambdas = lambdas;
+    if (takes_weights && weighted) unit.options.weights = weights;
+    unit.name = method->name;
+    for (std::size_t i = 0; i < axes.size(); ++i) {
+      apply(unit.options, *axes[i].parameter, axes[i].values[at[i]]);
+      unit.name += "-" + kebab(axes[i].parameter->name) + "-" + value_text(*axes[i].parameter, axes[i].values[at[i]]);
+    }
+    if (lambda_given && lambdas.size() == 1) unit.name += "-lambda-" + number_text(lambdas.front());
+    unit.lambda_subfolders = lambdas.size() > 1;
+    std::string problem;
+    if (expert_count && !unit.options.is_valid(*expert_count, &problem)) in.fail(entry, "", problem);
+    recipe.units.push_back(std::move(unit));
+    std::size_t i = axes.size();
+    while (i > 0 && ++at[i - 1] == axes[i - 1].values.size()) at[--i] = 0;
+    if (i == 0) break;
+  }
+}
+
+}  // namespace
+
+std::vector<std::string> RecipeUnit::folders() const {
+  if (!lambda_subfolders) return {name};
+  std::vector<std::string> out;
+  for (const double l : options.lambdas) out.push_back(name + "/" + lambda_folder_name(l));
+  return out;
+}
+
+Recipe parse_recipe(const std::string& path) {
+  RecipeReader in(path);
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const YAML::BadFile&) {
+    throw_error(ErrorCategory::kIo, path, "cannot be read");
+  } catch (const YAML::ParserException& e) {
+    in.fail(e.mark, "", "is not valid YAML: " + e.msg);
+  }
+  Recipe recipe;
+  recipe.source = path;
+  std::optional<YAML::Node> merges, experts, output;
+  for (const auto& [key, value] : in.mapping(root, "", {"base", "experts", "experts_dir", "interface", "allow_interface_changes", "calibration",
+                                                        "output", "merges"})) {
+    if (key == "base") recipe.base = in.model(value, key);
+    else if (key == "experts_dir") recipe.experts_dir = in.path(value, key);
+    else if (key == "interface") {
+      const std::string spec = in.text(value, key);
+      recipe.interface = spec == "auto" || spec == "none" || spec == "gr00t-n1.5" ? spec : in.path(value, key);
+    } else if (key == "allow_interface_changes") recipe.allow_interface_changes = in.boolean(value, key);
+    else if (key == "calibration") recipe.calibration = in.path(value, key);
+    else if (key == "experts") experts = value;
+    else if (key == "output") output = value;
+    else merges = value;
+  }
+  if (experts.has_value() == !recipe.experts_dir.empty())
+    in.fail(root, "experts", "give the experts as a list (experts) or as a folder (experts_dir), exactly one of them");
+  std::vector<double> weights;
+  if (experts) {
+    if (!experts->IsSequence() || experts->size() == 0) in.fail(*experts, "experts", "must be a non-empty list of paths or {name, path, weight}");
+    for (const auto& item : *experts) {
+      RecipeExpert e;
+      e.line = item.Mark().line + 1;
+      if (item.IsScalar()) {
+        e.path = in.model(item, "experts[]");
+      } else {
+        for (const auto& [key, value] : in.mapping(item, "experts[]", {"name", "path", "weight"})) {
+          if (key == "name") e.name = in.text(value, key);
+          else if (key == "path") e.path = in.model(value, key);
+          else e.weight = in.number(value, key);
+        }
+        if (e.path.empty()) in.fail(item, "path", "is missing: every expert needs its folder");
+      }
+      recipe.experts.push_back(std::move(e));
+    }
+    const bool any_weight = std::any_of(recipe.experts.begin(), recipe.experts.end(), [](const RecipeExpert& e) { return e.weight.has_value(); });
+    if (any_weight)
+      for (const auto& e : recipe.experts) weights.push_back(e.weight.value_or(1.0));
+  }
+  if (!output) in.fail(root, "output", "is missing: the recipe needs output: {dir: FOLDER}");
+  bool have_dir = false;
+  for (const auto& [key, value] : in.mapping(*output, "output", {"dir", "format", "dtype", "out_rank", "threads"})) {
+    if (key == "dir") {
+      recipe.output.dir = in.path(value, key);
+      have_dir = true;
+    } else if (key == "format") {
+      const auto f = parse_output_format(in.text(value, key));
+      if (!f) in.fail(value, key, "must be checkpoint or adapter");
+      recipe.output.format = *f;
+    } else if (key == "dtype") {
+      const auto d = parse_output_dtype(in.text(value, key));
+      if (!d) in.fail(value, key, "must be base, f32, bf16 or f16");
+      recipe.output.dtype = *d;
+    } else if (key == "out_rank") {
+      const std::uint64_t r = in.integer(value, key);
+      if (r == 0) in.fail(value, key, "must be at least 1");
+      recipe.output.out_rank = static_cast<std::int64_t>(r);
+    } else {
+      recipe.output.threads = static_cast<unsigned>(in.integer(value, key));
+    }
+  }
+  if (!have_dir) in.fail(*output, "output.dir", "is missing: where the points are written");
+  if (!merges || !merges->IsSequence() || merges->size() == 0) in.fail(merges ? *merges : root, "merges", "must be a non-empty list of merge entries");
+  const std::optional<std::size_t> expert_count = experts ? std::optional(recipe.experts.size()) : std::nullopt;  // else known once listed
+  for (std::size_t i = 0; i < merges->size(); ++i) expand_entry(in, (*merges)[i], i, weights, expert_count, recipe);
+
+  std::map<std::string, int> names;
+  for (const auto& u : recipe.units) {
+    const auto [it, fresh] = names.emplace(u.name, u.line);
+    if (!fresh)
+      throw_error(ErrorCategory::kConfig, path + ":" + std::to_string(u.line),
+                  "the merge entry writes " + u.name + ", as the entry at line " + std::to_string(it->second) +
+                      " does; give the two entries different parameters");
+  }
+  return recipe;
+}
+
+std::pair<std::size_t, std::size_t> parse_shard(const std::string& text) {
+  const auto slash = text.find('/');
+  std::size_t i = 0, n = 0;
+  const char* end = text.data() + text.size();
+  const bool ok = slash != std::string::npos &&
+                  std::from_chars(text.data(), text.data() + slash, i).ptr == text.data() + slash &&
+                  std::from_chars(text.data() + slash + 1, end, n).ptr == end && slash > 0 && slash + 1 < text.size() && n >= 1 && i < n;
+  if (!ok) throw_error(ErrorCategory::kUsage, "", "--shard " + text + ": must be I/N with 0 <= I < N (a job array's index and count)");
+  return {i, n};
+}
+
+}  // namespace pwmerge

@@ -1,0 +1,195 @@
+// pwmerge run: a recipe's grid against the same merges run with `pwmerge static` flags (byte
+// identity), its names and shards, --plan's refusals (nothing written), resumed runs, and each
+// parse refusal naming the recipe line and key.
+#include "util/test_util.h"
+
+#include <pwmerge/formats/folder.h>
+#include <pwmerge/formats/json.h>
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <memory>
+#include <set>
+
+namespace pwmerge::test {
+namespace {
+namespace fs = std::filesystem;
+
+class RunRecipe : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = std::make_unique<TempDir>();
+    ASSERT_EQ(run_cli("synth --profile gr00t-n1.5-tiny --experts 3 --seed 5 --calib 16 --out " + bank()), 0);
+  }
+  static void TearDownTestSuite() { dir_.reset(); }
+  static std::string bank() { return *dir_ / "bank"; }
+
+  void SetUp() override { work_ = std::make_unique<TempDir>(); }
+  std::string path(const std::string& rel) const { return *work_ / rel; }
+  // A recipe in the work folder over the tiny bank; `merges` is the YAML list of merge entries.
+  std::string recipe(const std::string& merges, const std::string& output = "{dir: out}", const std::string& extra = "") const {
+    const std::string file = path("recipe.yaml");
+    write_file(file, "base: " + bank() + "/base\nexperts_dir: " + bank() + "/experts\ncalibration: " + bank() +
+                         "/calib.safetensors\n" + extra + "output: " + output + "\nmerges:\n" + merges);
+    return file;
+  }
+  // The error text of a refused run, which must exit 1 or 2 and leave `out` unwritten.
+  std::string refusal(const std::string& args, const std::string& out = "out") const {
+    std::string err;
+    const int rc = run_cli(args, nullptr, &err);
+    EXPECT_TRUE(rc == 1 || rc == 2) << rc << " " << err;
+    EXPECT_FALSE(fs::exists(path(out))) << err;
+    return err;
+  }
+
+  static std::unique_ptr<TempDir> dir_;
+  std::unique_ptr<TempDir> work_;
+};
+std::unique_ptr<TempDir> RunRecipe::dir_;
+
+TEST_F(RunRecipe, AGridGivesTheBytesOfTheSameStaticMerges) {
+  const std::string file = recipe(
+      "  - {method: ties, lambda: [0.6, 1.0], density: [0.1, 0.3]}\n"
+      "  - {method: tsv, lambda: 0.3}\n"
+      "  - {method: ssr}\n");
+  std::string out, err;
+  ASSERT_EQ(run_cli("run " + file, &out, &err), 0) << err;
+  // Names: the method, each parameter the entry sets (registry order), a single lambda in the
+  // name and several as lambda-<value> subfolders.
+  std::set<std::string> units;
+  for (const auto& e : fs::directory_iterator(path("out"))) units.insert(e.path().filename().string());
+  EXPECT_EQ(units, (std::set<std::string>{"ties-density-0.1", "ties-density-0.3", "tsv-lambda-0.3", "ssr"}));
+  const std::string experts = " --base " + bank() + "/base --experts-dir " + bank() + "/experts";
+  ASSERT_EQ(run_cli("static --method ties --density 0.3 --lambda 0.6,1.0 --out " + path("flags-ties") + experts), 0);
+  ASSERT_EQ(run_cli("static --method tsv --lambda 0.3 --out " + path("flags-tsv") + experts), 0);
+  ASSERT_EQ(run_cli("static --method ssr --calib " + bank() + "/calib.safetensors --out " + path("flags-ssr") + experts), 0);
+  expect_same_tree(path("out/ties-density-0.3"), path("flags-ties"));
+  expect_same_tree(path("out/tsv-lambda-0.3"), path("flags-tsv"));
+  expect_same_tree(path("out/ssr"), path("flags-ssr"));
+  EXPECT_TRUE(fs::exists(path("out/ties-density-0.1/lambda-0.6/pwmerge.json")));
+  std::string report;
+  EXPECT_EQ(run_cli("verify --base " + bank() + "/base " + path("out/ties-density-0.1/lambda-1"), &report), 0) << report;
+}
+
+TEST_F(RunRecipe, ExpertsWithNamesWeightsAndAdapterOutput) {
+  const std::string file = path("named.yaml");
+  write_file(file, "experts:\n  - {name: first, path: " + bank() + "/experts/expert-00, weight: 2}\n  - " + bank() +
+                       "/experts/expert-01\noutput: {dir: out, format: adapter}\nmerges:\n  - {method: wa}\n");
+  std::string err;
+  ASSERT_EQ(run_cli("run " + file, nullptr, &err), 0) << err;
+  ASSERT_EQ(run_cli("static --method wa --weights 2,1 --format adapter --expert first=" + bank() + "/experts/expert-00 --expert " + bank() +
+                        "/experts/expert-01 --out " + path("flags")),
+            0);
+  expect_same_tree(path("out/wa"), path("flags"));
+  // A weight where the method takes none is refused rather than dropped.
+  write_file(file, "experts:\n  - {path: " + bank() + "/experts/expert-00, weight: 2}\n  - " + bank() +
+                       "/experts/expert-01\noutput: {dir: out2, format: adapter}\nmerges:\n  - {method: tsv}\n");
+  EXPECT_NE(refusal("run " + file, "out2").find("tsv takes no expert weights"), std::string::npos);
+}
+
+TEST_F(RunRecipe, ShardsRunEveryUnitOnceWithTheUnshardedBytes) {
+  const std::string merges = "  - {method: ties, density: [0.1, 0.2, 0.3]}\n  - {method: wa}\n  - {method: iso-c}\n";
+  ASSERT_EQ(run_cli("run " + recipe(merges, "{dir: whole, format: adapter}")), 0);
+  for (const std::size_t n : {2u, 3u}) {
+    const std::string dir = "sharded-" + std::to_string(n);
+    const std::string file = recipe(merges, "{dir: " + dir + ", format: adapter}");
+    std::multiset<std::string> seen;
+    for (std::size_t i = 0; i < n; ++i) {
+      std::set<std::string> before;
+      if (fs::exists(path(dir)))
+        for (const auto& e : fs::directory_iterator(path(dir))) before.insert(e.path().filename().string());
+      std::string err;
+      ASSERT_EQ(run_cli("run " + file + " --shard " + std::to_string(i) + "/" + std::to_string(n), nullptr, &err), 0) << err;
+      for (const auto& e : fs::directory_iterator(path(dir)))
+        if (!before.count(e.path().filename().string())) seen.insert(e.path().filename().string());
+    }
+    EXPECT_EQ(seen.size(), 5u);  // each unit exactly once
+    EXPECT_EQ(std::set<std::string>(seen.begin(), seen.end()).size(), 5u);
+    expect_same_tree(path("whole"), path(dir));
+  }
+  // Unit i goes to shard i mod N: shard 1 of 2 holds units 1 and 3.
+  const std::string file = recipe(merges, "{dir: one-shard, format: adapter}");
+  ASSERT_EQ(run_cli("run " + file + " --shard 1/2"), 0);
+  std::set<std::string> got;
+  for (const auto& e : fs::directory_iterator(path("one-shard"))) got.insert(e.path().filename().string());
+  EXPECT_EQ(got, (std::set<std::string>{"ties-density-0.2", "wa"}));
+  for (const char* bad : {"2/2", "1", "a/2", "0/0"}) EXPECT_NE(refusal("run " + file + " --shard " + bad).find("--shard"), std::string::npos);
+}
+
+TEST_F(RunRecipe, AResumedRunSkipsCompleteUnitsAndRedoesDamagedOnes) {
+  const std::string file = recipe("  - {method: wa}\n  - {method: ta, lambda: [0.5, 1]}\n", "{dir: out, format: adapter}");
+  ASSERT_EQ(run_cli("run " + file), 0);
+  const auto wa_bytes = read_file(path("out/wa/adapter_model.safetensors"));
+  std::string out;
+  ASSERT_EQ(run_cli("run " + file, &out), 0);
+  EXPECT_NE(out.find("ran 0 units (2 already complete)"), std::string::npos) << out;
+  // A damaged output is not complete; without --force it is refused, with --force redone.
+  write_file(path("out/wa/adapter_model.safetensors"), std::string("damaged"));
+  std::string err;
+  EXPECT_NE(run_cli("run " + file, nullptr, &err), 0);
+  EXPECT_NE(err.find("does not hold this merge complete"), std::string::npos) << err;
+  ASSERT_EQ(run_cli("run " + file + " --force", &out), 0);
+  EXPECT_NE(out.find("ran 1 units (1 already complete)"), std::string::npos) << out;
+  EXPECT_EQ(read_file(path("out/wa/adapter_model.safetensors")), wa_bytes);
+}
+
+TEST_F(RunRecipe, PlanChecksEverythingAndWritesNothing) {
+  std::string out, err;
+  const std::string good = recipe("  - {method: ties, density: [0.1, 0.2]}\n");
+  ASSERT_EQ(run_cli("run --plan " + good, &out, &err), 0) << err;
+  EXPECT_NE(out.find("ties-density-0.2"), std::string::npos) << out;
+  EXPECT_FALSE(fs::exists(path("out")));
+  // A missing expert.
+  write_file(path("missing.yaml"), "base: " + bank() + "/base\nexperts:\n  - " + bank() + "/experts/expert-00\n  - " + path("nowhere") +
+                                       "\noutput: {dir: out}\nmerges:\n  - {method: wa}\n");
+  EXPECT_NE(refusal("run --plan " + path("missing.yaml")).find("nowhere"), std::string::npos);
+  // An occupied destination.
+  fs::create_directories(path("out/ties-density-0.1"));
+  std::string occupied;
+  EXPECT_NE(run_cli("run --plan " + good, nullptr, &occupied), 0);
+  EXPECT_NE(occupied.find("does not hold this merge complete"), std::string::npos) << occupied;
+  EXPECT_TRUE(fs::is_empty(path("out/ties-density-0.1")));
+  fs::remove_all(path("out"));
+  // An ssr entry without calibration data; a parameter the bank size rules out.
+  write_file(path("nocalib.yaml"), "base: " + bank() + "/base\nexperts_dir: " + bank() + "/experts\noutput: {dir: out}\nmerges:\n  - {method: ssr}\n");
+  EXPECT_NE(refusal("run --plan " + path("nocalib.yaml")).find("needs calibration data"), std::string::npos);
+  EXPECT_NE(refusal("run --plan " + recipe("  - {method: nuslerp}\n")).find("recipe.yaml:"), std::string::npos);
+}
+
+TEST_F(RunRecipe, ParseRefusalsNameTheLineAndTheKey) {
+  struct Case {
+    std::string merges, expected;
+  };
+  const std::vector<Case> cases = {
+      {"  - {method: ties, densty: 0.2}\n", "recipe.yaml:6: key 'densty': is not a recipe key here"},
+      {"  - {method: ties, density: 1.5}\n", "recipe.yaml:6: key 'density': density = 1.5: must be in (0, 1]"},
+      {"  - {method: ties, density: [0.1, 1.5]}\n", "key 'density': density = 1.5"},
+      {"  - {method: ties, density: []}\n", "key 'density': is an empty list"},
+      {"  - {method: ties, density: yes}\n", "key 'density': must be a finite number, got 'yes'"},
+      {"  - {method: ties, gamma: 0.1}\n", "key 'gamma': is not a recipe key here"},
+      {"  - {method: tiez}\n", "key 'method': 'tiez' is not a merge method"},
+      {"  - {method: context-guided}\n", "recipes do not run yet"},
+      {"  - {method: ties, sign_method: votes}\n", "key 'sign_method': 'votes' is not one of"},
+      {"  - {method: tsv, space: knots}\n", "tsv does not run in space knots"},
+      {"  - {method: ta, space: weight}\n", "key 'space': is not a recipe key here"},
+      {"  - {method: dare, seed: -1}\n", "key 'seed': must be a non-negative integer"},
+      {"  - {method: ta, lambda: [1, 1]}\n", "key 'lambda': lists a value twice"},
+      {"  - {method: wa}\n  - {method: wa}\n", "recipe.yaml:7: the merge entry writes wa, as the entry at line 6 does"},
+      {"  - {method: ties, density: 0.2, density: 0.3}\n", "key 'density': is given twice"},
+      {"  - [ties\n", "is not valid YAML"},
+  };
+  for (const auto& c : cases) {
+    const std::string err = refusal("run --plan " + recipe(c.merges));
+    EXPECT_NE(err.find(c.expected), std::string::npos) << c.merges << " -> " << err;
+  }
+  write_file(path("top.yaml"), "base: " + bank() + "/base\nexperts_dir: x\nexpert: y\noutput: {dir: out}\nmerges: []\n");
+  EXPECT_NE(refusal("run " + path("top.yaml")).find("top.yaml:3: key 'expert': is not a recipe key here"), std::string::npos);
+  write_file(path("nooutput.yaml"), "experts_dir: " + bank() + "/experts\nmerges:\n  - {method: wa}\n");
+  EXPECT_NE(refusal("run " + path("nooutput.yaml")).find("key 'output': is missing"), std::string::npos);
+  write_file(path("format.yaml"), "experts_dir: " + bank() + "/experts\noutput: {dir: out, format: zip}\nmerges:\n  - {method: wa}\n");
+  EXPECT_NE(refusal("run " + path("format.yaml")).find("format.yaml:2: key 'format': must be checkpoint or adapter"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace pwmerge::test
