@@ -1,5 +1,6 @@
 // pwmerge run — every merge of a recipe (pwmerge/recipe.h), or the shard of them a job array
-// assigns to this process.
+// assigns to this process; or, given an output's pwmerge.json, its recorded recipe point
+// merged again and compared byte for byte.
 //
 // Before any merge: the recipe parses, the bank opens (every expert, the base, the shared
 // interface, aligned shapes), every unit's options are valid for this bank, ssr units have a
@@ -18,7 +19,9 @@
 #include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/sha256.h>
 #include <pwmerge/manifest.h>
+#include <pwmerge/methods.h>
 #include <pwmerge/recipe.h>
+#include <pwmerge/verify.h>
 
 #include <cstdio>
 #include <filesystem>
@@ -95,7 +98,41 @@ std::string size_text(std::uint64_t bytes) {
   return buf;
 }
 
+// `pwmerge run OUT/pwmerge.json`: the recipe point the manifest records, merged again into a
+// scratch folder beside OUT and compared with OUT file by file (verify --recompute's check,
+// with the inputs found from the recorded point instead of from flags).
+int rerun_manifest(const RunArgs& args) {
+  if (args.plan || args.shard != "0/1" || args.force) throw UsageError("--plan, --shard and --force apply to recipes, not to a pwmerge.json");
+  fs::path folder = fs::path(args.recipe).parent_path();
+  if (folder.empty()) folder = ".";
+  const Manifest manifest = read_manifest(folder.string());
+  const Recipe recipe = parse_recipe_point(manifest.recipe, args.recipe, folder.string());
+  BankInputs in = open_bank_inputs(bank_args_of(recipe));
+  const RecipeUnit& unit = recipe.units.front();
+  std::string error;
+  if (!unit.options.is_valid(in.bank->size(), &error)) throw_error(ErrorCategory::kConfig, recipe.source, error);
+  std::optional<CalibrationInput> calibration;
+  if (!recipe.calibration.empty()) calibration.emplace(recipe.calibration);
+  const unsigned threads = args.threads.value_or(0);
+  const std::unique_ptr<Merge> merge = make_merge(in, unit.options, calibration ? &*calibration : nullptr, threads);
+  CompileRequest request = in.request();
+  if (calibration) request.other_inputs.push_back(calibration->path());
+  request.merge = merge.get();
+  log_line("re-running the recipe point of " + folder.string() + " (" + method_name(unit.options.method) + ", " + std::to_string(in.bank->size()) +
+           " experts) to compare");
+  VerifyReport report;
+  recompute_output(request, folder.string(), manifest, &report);
+  if (args.json) std::printf("%s\n", Json({{"command", "run"}, {"recomputed", folder.string()}, {"problems", report.problems}}).dump(2).c_str());
+  if (!report.ok()) {
+    for (const auto& p : report.problems) std::fprintf(stderr, "pwmerge: %s\n", p.c_str());
+    return kExitVerifyFailed;
+  }
+  if (!args.json) std::printf("recomputed %s from its recipe point: every file identical\n", folder.string().c_str());
+  return kExitOk;
+}
+
 int run_recipe(const RunArgs& args) {
+  if (fs::path(args.recipe).filename() == kManifestName) return rerun_manifest(args);
   Stopwatch clock;
   const auto [shard, shards] = parse_shard(args.shard);
   const Recipe recipe = parse_recipe(args.recipe);
@@ -169,6 +206,8 @@ int run_recipe(const RunArgs& args) {
     request.lambdas = p.unit->options.lambdas;
     CompileOptions options = compile_template;
     options.out_dir = (fs::path(recipe.output.dir) / p.unit->name).string();
+    const bool calibrated = method_info(p.unit->options.method).needs_calibration;  // as static, which takes --calib for ssr only
+    request.recipe_point = recipe_point_of(in, p.unit->options, options, calibrated ? recipe.calibration : "");
     options.force = true;  // checked above: the destination is free, or replacing it was asked for
     log_line("merging " + p.unit->name + " (" + method_name(p.unit->options.method) + ", " + std::to_string(bank.size()) + " experts) into " +
              options.out_dir);
@@ -191,7 +230,8 @@ int run_recipe(const RunArgs& args) {
 Command add_run(CLI::App& app) {
   auto* cmd = app.add_subcommand("run", "Run every merge of a YAML recipe (a grid when parameters are lists), or one shard of them");
   auto args = std::make_shared<RunArgs>();
-  cmd->add_option("recipe", args->recipe, "The recipe (YAML)")->required();
+  cmd->add_option("recipe", args->recipe, "The recipe (YAML), or an output's pwmerge.json to merge its recorded point again and compare")
+      ->required();
   cmd->add_flag("--plan", args->plan, "Check everything that can be checked without merging, print the grid, write nothing");
   cmd->add_option("--shard", args->shard, "I/N: run only the units numbered I mod N (0 <= I < N), e.g. a job array's index and count")
       ->capture_default_str();

@@ -61,6 +61,7 @@ int run_static(const StaticArgs& args) {
   const std::unique_ptr<Merge> method = make_merge(in, merge, calibration ? &*calibration : nullptr, compile_options.threads);
   request.merge = method.get();
   request.lambdas = merge.lambdas;
+  request.recipe_point = recipe_point_of(in, merge, compile_options, args.calib);
   Json parameters = method->record();
   parameters["lambda"] = merge.lambdas.size() == 1 ? Json(merge.lambdas.front()) : Json(merge.lambdas);
   log_line("merging " + std::to_string(bank.modules().size()) + " modules of " + std::to_string(bank.size()) + " experts with " +

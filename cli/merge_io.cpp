@@ -7,6 +7,7 @@
 #include <pwmerge/formats/gr00t_metadata.h>
 #include <pwmerge/formats/hf_cache.h>
 #include <pwmerge/formats/sha256.h>
+#include <pwmerge/recipe.h>
 #include <pwmerge/static_merge.h>
 
 #include <filesystem>
@@ -38,6 +39,7 @@ BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::
   for (const auto& a : adapters) adapter_ptrs.push_back(&a);
 
   in.profile = resolve_profile(args.interface, base_folder.empty() ? nullptr : &base_folder, adapter_ptrs);
+  in.interface_spec = args.interface;
   in.interface_checks_disabled = args.allow_interface_changes;
   std::error_code ec;
   if (in.profile.empty())
@@ -90,6 +92,28 @@ std::unique_ptr<Merge> make_merge(const BankInputs& in, const MergeOptions& opti
   if (!calibration) throw UsageError("--method ssr needs calibration data: --calib FILE");
   const SsrStatistics& stats = calibration->statistics(*in.bank, threads);
   return make_ssr_merge(*in.bank, stats, options, calibration->record());
+}
+
+std::function<Json(const std::string&, double)> recipe_point_of(const BankInputs& in, const MergeOptions& options, const CompileOptions& output,
+                                                                const std::string& calibration) {
+  namespace fs = std::filesystem;
+  const auto absolute = [](const std::string& p) { return fs::absolute(p).lexically_normal().string(); };
+  RecipePoint point;
+  if (in.base) point.base = absolute(in.base->folder());
+  for (const auto& e : in.bank->experts()) point.experts.emplace_back(e.name(), absolute(e.folder()));
+  const std::string& spec = in.interface_spec;
+  point.interface = spec == "auto" || spec == "none" || spec == "gr00t-n1.5" ? spec : absolute(spec);
+  point.allow_interface_changes = in.interface_checks_disabled;
+  if (!calibration.empty()) point.calibration = absolute(calibration);
+  point.options = options.resolved();
+  point.format = output.format;
+  point.dtype = output.dtype;
+  point.out_rank = output.out_rank;
+  return [point](const std::string& folder, double lambda) {
+    RecipePoint at = point;
+    at.options.lambdas = {lambda};
+    return at.to_json(folder);
+  };
 }
 
 void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required) {

@@ -32,6 +32,7 @@ void add_bank_options(CLI::App* cmd, BankArgs& args, const std::string& base_hel
 struct BankInputs {
   std::optional<Checkpoint> base;
   InterfaceProfile profile;
+  std::string interface_spec;  // as given: auto | none | gr00t-n1.5 | FILE
   bool interface_checks_disabled = false;
   std::unique_ptr<ExpertBank> bank;
   // --experts-dir: an output inside it would be taken for an expert by the next run.
@@ -65,6 +66,11 @@ class CalibrationInput {
 // The Merge `options` name over `in`; ssr reads `calibration` (UsageError when there is none).
 // The Merge refers to `in` and to the calibration's statistics: both outlive it.
 std::unique_ptr<Merge> make_merge(const BankInputs& in, const MergeOptions& options, CalibrationInput* calibration, unsigned threads);
+
+// CompileRequest::recipe_point for a merge of `options` over `in` written with `output`: the
+// one-merge recipe each output records (pwmerge/recipe.h), the same from static and from run.
+std::function<Json(const std::string&, double)> recipe_point_of(const BankInputs& in, const MergeOptions& options, const CompileOptions& output,
+                                                                const std::string& calibration);
 
 struct OutputArgs {
   std::string out;

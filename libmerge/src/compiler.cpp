@@ -361,7 +361,9 @@ class Compilation {
 
   InterfaceRecord prove_interface(const Variant& v) {
     const InterfaceProfile& profile = request_.profile;
-    InterfaceRecord proof{profile, !request_.interface_checks_disabled};
+    InterfaceRecord proof;
+    proof.profile = profile;
+    proof.checks_enforced = !request_.interface_checks_disabled;
     if (profile.empty()) {
       proof.verified = true;
       return proof;
@@ -482,6 +484,10 @@ class Compilation {
     m.outputs = hash_files(pool_, v.folder.string(), outputs, digests_);
     m.modules = report_.modules;
     m.out_rank = options_.out_rank;  // verify --recompute needs it
+    if (request_.recipe_point) {
+      const fs::path destination = fs::absolute(v.relative.empty() ? fs::path(options_.out_dir) : fs::path(options_.out_dir) / v.relative);
+      m.recipe = request_.recipe_point(destination.lexically_normal().string(), v.lambda);
+    }
     write_text_file(path_in(stage, v, std::string(kManifestName)), m.to_json().dump(2) + "\n");
     return out;
   }

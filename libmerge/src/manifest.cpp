@@ -167,6 +167,7 @@ Json Manifest::to_json() const {
               {"outputs", files_json(outputs)},
               {"modules", modules_json}};
   if (out_rank) out["out_rank"] = *out_rank;
+  if (!recipe.is_null()) out["recipe"] = recipe;
   return out;
 }
 
@@ -192,6 +193,7 @@ Manifest Manifest::from_json(const InputJson& document, const std::string& sourc
     m.experts.push_back({in.string(e, "inputs.experts[]", "name"), in.files(in.at(e, "inputs.experts[]", "files"), "inputs.experts[].files")});
   m.outputs = in.files(in.at(document, "", "outputs"), "outputs");
   if (const InputJson* rank = in.optional(document, "", "out_rank")) m.out_rank = static_cast<std::int64_t>(json_uint(*rank, source, "out_rank"));
+  if (const InputJson* recipe = in.optional(document, "", "recipe")) m.recipe = Json(in.object(*recipe, "recipe"));
   for (const auto& e : in.array(in.at(document, "", "modules"), "modules")) {
     ModuleReport r;
     r.module = in.string(e, "modules[]", "module");

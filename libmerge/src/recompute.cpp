@@ -50,10 +50,12 @@ void recompute_output(const CompileRequest& request, const std::string& merged_f
     }
     if (f == kManifestName) {
       // The documents as written (a key the struct does not know counts too), by value, with
-      // the tool entry aside: another pwmerge version may re-run it.
+      // the tool entry aside (another pwmerge version may re-run it) and the recipe point (it
+      // records where the inputs were found, "inputs" what they are).
       const auto comparable = [](const fs::path& file) {
         InputJson j = read_json_file(file.string());
         j.erase("tool");
+        j.erase("recipe");
         return j;
       };
       const InputJson recorded = comparable(merged / f), recomputed = comparable(scratch.path / f);

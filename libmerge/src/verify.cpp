@@ -116,7 +116,8 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
     add(detail::frozen_tensor_problems(profile, base, Checkpoint::open(merged_folder), &report.frozen_tensors_checked));
   } else {
     std::vector<std::string> adapted;
-    for (const auto& m : PeftAdapter::open(merged_folder).modules()) adapted.push_back(m.module + ".weight");
+    const PeftAdapter adapter = PeftAdapter::open(merged_folder);
+    for (const auto& m : adapter.modules()) adapted.push_back(m.module + ".weight");
     report.frozen_tensors_checked += adapted.size();
     add(detail::frozen_lora_problems(profile, adapted));
   }

@@ -19,7 +19,7 @@ namespace {
 // Reads one recipe file, naming FILE:LINE and the key in every refusal.
 class RecipeReader {
  public:
-  explicit RecipeReader(std::string source) : source_(std::move(source)), folder_(fs::absolute(source_).parent_path()) {}
+  RecipeReader(std::string source, fs::path folder) : source_(std::move(source)), folder_(std::move(folder)) {}
 
   [[noreturn]] void fail(const YAML::Node& at, const std::string& key, const std::string& what) const { fail(at.Mark(), key, what); }
   [[noreturn]] void fail(const YAML::Mark& mark, const std::string& key, const std::string& what) const {
@@ -212,25 +212,9 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
   }
 }
 
-}  // namespace
-
-std::vector<std::string> RecipeUnit::folders() const {
-  if (!lambda_subfolders) return {name};
-  std::vector<std::string> out;
-  for (const double l : options.lambdas) out.push_back(name + "/" + lambda_folder_name(l));
-  return out;
-}
-
-Recipe parse_recipe(const std::string& path) {
-  RecipeReader in(path);
-  YAML::Node root;
-  try {
-    root = YAML::LoadFile(path);
-  } catch (const YAML::BadFile&) {
-    throw_error(ErrorCategory::kIo, path, "cannot be read");
-  } catch (const YAML::ParserException& e) {
-    in.fail(e.mark, "", "is not valid YAML: " + e.msg);
-  }
+// The recipe in `root`; a manifest's recipe point (`point`) has no output.dir.
+Recipe parse_document(const RecipeReader& in, const YAML::Node& root, bool point) {
+  const std::string& path = in.source();
   Recipe recipe;
   recipe.source = path;
   std::optional<YAML::Node> merges, experts, output;
@@ -293,7 +277,7 @@ Recipe parse_recipe(const std::string& path) {
       recipe.output.threads = static_cast<unsigned>(in.integer(value, key));
     }
   }
-  if (!have_dir) in.fail(*output, "output.dir", "is missing: where the points are written");
+  if (!have_dir && !point) in.fail(*output, "output.dir", "is missing: where the points are written");
   if (!merges || !merges->IsSequence() || merges->size() == 0) in.fail(merges ? *merges : root, "merges", "must be a non-empty list of merge entries");
   const std::optional<std::size_t> expert_count = experts ? std::optional(recipe.experts.size()) : std::nullopt;  // else known once listed
   for (std::size_t i = 0; i < merges->size(); ++i) expand_entry(in, (*merges)[i], i, weights, expert_count, recipe);
@@ -307,6 +291,78 @@ Recipe parse_recipe(const std::string& path) {
                       " does; give the two entries different parameters");
   }
   return recipe;
+}
+
+std::string relative_to(const std::string& path, const std::string& folder) {
+  const std::string rel = fs::path(path).lexically_relative(folder).generic_string();
+  return rel.empty() ? "." : rel;
+}
+
+}  // namespace
+
+std::vector<std::string> RecipeUnit::folders() const {
+  if (!lambda_subfolders) return {name};
+  std::vector<std::string> out;
+  for (const double l : options.lambdas) out.push_back(name + "/" + lambda_folder_name(l));
+  return out;
+}
+
+Recipe parse_recipe(const std::string& path) {
+  const RecipeReader in(path, fs::absolute(path).parent_path());
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const YAML::BadFile&) {
+    throw_error(ErrorCategory::kIo, path, "cannot be read");
+  } catch (const YAML::ParserException& e) {
+    in.fail(e.mark, "", "is not valid YAML: " + e.msg);
+  }
+  return parse_document(in, root, false);
+}
+
+Recipe parse_recipe_point(const Json& point, const std::string& manifest_path, const std::string& output_folder) {
+  if (!point.is_object()) throw_error(ErrorCategory::kConfig, manifest_path, "records no recipe point (written by an earlier pwmerge, or a routed merge)");
+  const RecipeReader in(manifest_path + " (recipe)", fs::absolute(output_folder).lexically_normal());
+  YAML::Node root;
+  try {
+    root = YAML::Load(point.dump());  // JSON is YAML's flow style
+  } catch (const YAML::ParserException& e) {
+    in.fail(e.mark, "", "is not valid YAML: " + e.msg);
+  }
+  Recipe recipe = parse_document(in, root, true);
+  if (recipe.units.size() != 1) throw_error(ErrorCategory::kConfig, manifest_path, "its recipe point must be exactly one merge at one lambda");
+  return recipe;
+}
+
+Json RecipePoint::to_json(const std::string& folder) const {
+  Json j = Json::object();
+  if (!base.empty()) j["base"] = relative_to(base, folder);
+  Json list = Json::array();
+  for (std::size_t i = 0; i < experts.size(); ++i) {
+    Json e = {{"name", experts[i].first}, {"path", relative_to(experts[i].second, folder)}};
+    if (!options.weights.empty()) e["weight"] = options.weights[i];
+    list.push_back(std::move(e));
+  }
+  j["experts"] = list;
+  const bool builtin = interface == "auto" || interface == "none" || interface == "gr00t-n1.5";
+  j["interface"] = builtin ? interface : relative_to(interface, folder);
+  if (allow_interface_changes) j["allow_interface_changes"] = true;
+  if (!calibration.empty()) j["calibration"] = relative_to(calibration, folder);
+  j["output"] = {{"format", output_format_name(format)}, {"dtype", output_dtype_name(dtype)}};
+  if (out_rank) j["output"]["out_rank"] = *out_rank;
+  const MethodInfo& method = method_info(options.method);
+  Json merge = {{"method", method.name}};
+  for (const auto& p : merge_parameters()) {
+    if (!method.takes(p.name) || p.name == "lambda" || p.name == "weights") continue;
+    if (p.name == "space") merge["space"] = space_name(*options.space);
+    else if (p.type == ParameterInfo::Type::kChoice) merge[p.name] = *choice_text(options, p.name);
+    else if (p.type == ParameterInfo::Type::kInteger) merge[p.name] = *options.seed;
+    else merge[p.name] = *(options.*numeric_option(p.name));
+  }
+  PWM_ASSERT(options.lambdas.size() == 1);
+  merge["lambda"] = options.lambdas.front();
+  j["merges"] = Json::array({merge});
+  return j;
 }
 
 std::pair<std::size_t, std::size_t> parse_shard(const std::string& text) {

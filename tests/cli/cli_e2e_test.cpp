@@ -660,8 +660,7 @@ TEST_F(CliE2E, ExistingDestinationIsRefusedWithoutForceAndReplacedWithIt) {
 
   ASSERT_EQ(run_cli(static_cmd("--method wa --force", dst), &out, &err), 0) << err;
   EXPECT_FALSE(fs::exists(dst + "/keep.txt"));
-  EXPECT_EQ(files_below(dst), files_below(wa_output()));
-  for (const auto& f : files_below(dst)) EXPECT_EQ(read_file(dst + "/" + f), read_file(wa_output() + "/" + f)) << f;
+  expect_same_output_elsewhere(dst, wa_output());
   EXPECT_TRUE(staging_leftovers(dst).empty());
   EXPECT_EQ(run_cli("verify --base " + q(base()) + " " + q(dst), &out, &err), 0) << err;
 }

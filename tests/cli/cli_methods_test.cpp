@@ -5,6 +5,7 @@
 
 #include <pwmerge/core_space.h>
 #include <pwmerge/formats/checkpoint.h>
+#include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/json.h>
 #include <pwmerge/formats/peft.h>
 #include <pwmerge/nonlinear_operators.h>
@@ -98,14 +99,8 @@ TEST_P(CliMethods, LambdaSweepGivesTheBytesOfSeparateRuns) {
   ASSERT_EQ(run_cli(static_cmd("--method " + method + " --lambda 0.3,0.8", out / "sweep")), 0);
   ASSERT_EQ(run_cli(static_cmd("--method " + method + " --lambda 0.8", out / "single")), 0);
   EXPECT_EQ(run_cli("verify --base " + base() + " " + (out / "sweep/lambda-0.3")), 0);
-  std::size_t compared = 0;
-  for (const auto& e : fs::recursive_directory_iterator(out / "single")) {
-    if (!e.is_regular_file()) continue;
-    const std::string rel = fs::relative(e.path(), out / "single").string();
-    EXPECT_EQ(read_file(e.path().string()), read_file(out / ("sweep/lambda-0.8/" + rel))) << rel;
-    ++compared;
-  }
-  EXPECT_EQ(compared, 7u);  // 3 shards, index, config.json, metadata.json, pwmerge.json
+  expect_same_output_elsewhere(out / "single", out / "sweep/lambda-0.8");
+  EXPECT_EQ(regular_files_below(out / "single").size(), 7u);  // 3 shards, index, config.json, metadata.json, pwmerge.json
 }
 
 std::string method_test_name(const ::testing::TestParamInfo<std::string>& p) {

@@ -60,16 +60,18 @@ TEST_F(RunRecipe, AGridGivesTheBytesOfTheSameStaticMerges) {
   std::set<std::string> units;
   for (const auto& e : fs::directory_iterator(path("out"))) units.insert(e.path().filename().string());
   EXPECT_EQ(units, (std::set<std::string>{"ties-density-0.1", "ties-density-0.3", "tsv-lambda-0.3", "ssr"}));
+  // The static merges written where the recipe wrote its units (each manifest's recipe point
+  // holds paths relative to its own folder).
+  fs::rename(path("out"), path("recipe-out"));
+  fs::create_directories(path("out"));
   const std::string experts = " --base " + bank() + "/base --experts-dir " + bank() + "/experts";
-  ASSERT_EQ(run_cli("static --method ties --density 0.3 --lambda 0.6,1.0 --out " + path("flags-ties") + experts), 0);
-  ASSERT_EQ(run_cli("static --method tsv --lambda 0.3 --out " + path("flags-tsv") + experts), 0);
-  ASSERT_EQ(run_cli("static --method ssr --calib " + bank() + "/calib.safetensors --out " + path("flags-ssr") + experts), 0);
-  expect_same_tree(path("out/ties-density-0.3"), path("flags-ties"));
-  expect_same_tree(path("out/tsv-lambda-0.3"), path("flags-tsv"));
-  expect_same_tree(path("out/ssr"), path("flags-ssr"));
-  EXPECT_TRUE(fs::exists(path("out/ties-density-0.1/lambda-0.6/pwmerge.json")));
+  ASSERT_EQ(run_cli("static --method ties --density 0.3 --lambda 0.6,1.0 --out " + path("out/ties-density-0.3") + experts), 0);
+  ASSERT_EQ(run_cli("static --method tsv --lambda 0.3 --out " + path("out/tsv-lambda-0.3") + experts), 0);
+  ASSERT_EQ(run_cli("static --method ssr --calib " + bank() + "/calib.safetensors --out " + path("out/ssr") + experts), 0);
+  for (const char* unit : {"ties-density-0.3", "tsv-lambda-0.3", "ssr"}) expect_same_tree(path("recipe-out/") + unit, path("out/") + unit);
+  EXPECT_TRUE(fs::exists(path("recipe-out/ties-density-0.1/lambda-0.6/pwmerge.json")));
   std::string report;
-  EXPECT_EQ(run_cli("verify --base " + bank() + "/base " + path("out/ties-density-0.1/lambda-1"), &report), 0) << report;
+  EXPECT_EQ(run_cli("verify --base " + bank() + "/base " + path("recipe-out/ties-density-0.1/lambda-1"), &report), 0) << report;
 }
 
 TEST_F(RunRecipe, ExpertsWithNamesWeightsAndAdapterOutput) {
@@ -78,10 +80,13 @@ TEST_F(RunRecipe, ExpertsWithNamesWeightsAndAdapterOutput) {
                        "/experts/expert-01\noutput: {dir: out, format: adapter}\nmerges:\n  - {method: wa}\n");
   std::string err;
   ASSERT_EQ(run_cli("run " + file, nullptr, &err), 0) << err;
+  fs::rename(path("out"), path("recipe-out"));
+  fs::create_directories(path("out"));
   ASSERT_EQ(run_cli("static --method wa --weights 2,1 --format adapter --expert first=" + bank() + "/experts/expert-00 --expert " + bank() +
-                        "/experts/expert-01 --out " + path("flags")),
+                        "/experts/expert-01 --out " + path("out/wa")),
             0);
-  expect_same_tree(path("out/wa"), path("flags"));
+  expect_same_tree(path("recipe-out/wa"), path("out/wa"));
+  fs::remove_all(path("out"));
   // A weight where the method takes none is refused rather than dropped.
   write_file(file, "experts:\n  - {path: " + bank() + "/experts/expert-00, weight: 2}\n  - " + bank() +
                        "/experts/expert-01\noutput: {dir: out2, format: adapter}\nmerges:\n  - {method: tsv}\n");
@@ -132,6 +137,36 @@ TEST_F(RunRecipe, AResumedRunSkipsCompleteUnitsAndRedoesDamagedOnes) {
   ASSERT_EQ(run_cli("run " + file + " --force", &out), 0);
   EXPECT_NE(out.find("ran 1 units (1 already complete)"), std::string::npos) << out;
   EXPECT_EQ(read_file(path("out/wa/adapter_model.safetensors")), wa_bytes);
+}
+
+TEST_F(RunRecipe, AnOutputsRecordedPointMergesAgainToTheSameBytes) {
+  ASSERT_EQ(run_cli("run " + recipe("  - {method: ties, lambda: [0.6, 1], density: 0.1}\n  - {method: dare, seed: 3}\n")), 0);
+  // The point: a one-merge recipe, every parameter resolved, paths relative to the output.
+  const fs::path unit = path("out/ties-density-0.1/lambda-0.6");
+  const Json point = read_ordered_json_file((unit / "pwmerge.json").string())["recipe"];
+  EXPECT_TRUE(fs::equivalent(unit / point["base"].get<std::string>(), bank() + "/base")) << point.dump();
+  ASSERT_EQ(point["experts"].size(), 3u);
+  EXPECT_EQ(point["experts"][0]["name"], "expert-00");
+  EXPECT_TRUE(fs::equivalent(unit / point["experts"][2]["path"].get<std::string>(), bank() + "/experts/expert-02"));
+  EXPECT_EQ(point["merges"][0], Json({{"method", "ties"}, {"space", "core"}, {"density", 0.1}, {"sign_method", "mass"}, {"lambda", 0.6}}));
+  EXPECT_EQ(point["output"], Json({{"format", "checkpoint"}, {"dtype", "base"}}));
+  for (const char* folder : {"out/ties-density-0.1/lambda-0.6", "out/ties-density-0.1/lambda-1", "out/dare-seed-3"}) {
+    std::string out, err;
+    EXPECT_EQ(run_cli("run " + path(folder) + "/pwmerge.json", &out, &err), 0) << folder << ": " << err;
+    EXPECT_NE(out.find("every file identical"), std::string::npos) << out;
+  }
+  // One byte changed in a merged shard: exit 3, naming the file.
+  const std::string shard = path("out/dare-seed-3/model-00001-of-00003.safetensors");
+  ASSERT_TRUE(fs::exists(shard));
+  std::vector<std::byte> bytes = read_file(shard);
+  bytes[bytes.size() - 3] ^= std::byte{1};
+  write_file(shard, bytes);
+  std::string err;
+  EXPECT_EQ(run_cli("run " + path("out/dare-seed-3/pwmerge.json"), nullptr, &err), 3);
+  EXPECT_NE(err.find("differs from the output in model-00001-of-00003.safetensors"), std::string::npos) << err;
+  // A static output records its point too.
+  ASSERT_EQ(run_cli("static --method tsv --format adapter --experts-dir " + bank() + "/experts --out " + path("adapter")), 0);
+  EXPECT_EQ(run_cli("run " + path("adapter/pwmerge.json"), nullptr, &err), 0) << err;
 }
 
 TEST_F(RunRecipe, PlanChecksEverythingAndWritesNothing) {

@@ -2,6 +2,7 @@
 
 #include <pwmerge/error.h>
 #include <pwmerge/formats/folder.h>
+#include <pwmerge/formats/json.h>
 
 #include <gtest/gtest.h>
 
@@ -128,7 +129,41 @@ int run_cli(const std::string& args, std::string* out, std::string* err) {
 void expect_same_tree(const std::string& a, const std::string& b) {
   const auto files = regular_files_below(a);
   ASSERT_EQ(files, regular_files_below(b)) << a << " vs " << b;
-  for (const auto& f : files) EXPECT_EQ(read_file(a + "/" + f), read_file(b + "/" + f)) << f;
+  for (const auto& f : files) EXPECT_TRUE(read_file(a + "/" + f) == read_file(b + "/" + f)) << f << " differs between " << a << " and " << b;
+}
+
+void expect_same_output_elsewhere(const std::string& a, const std::string& b) {
+  namespace fs = std::filesystem;
+  const auto files = regular_files_below(a);
+  ASSERT_EQ(files, regular_files_below(b)) << a << " vs " << b;
+  for (const auto& f : files) {
+    if (fs::path(f).filename() != "pwmerge.json") {
+      EXPECT_TRUE(read_file(a + "/" + f) == read_file(b + "/" + f)) << f << " differs between " << a << " and " << b;
+      continue;
+    }
+    const fs::path fa = fs::path(a) / f, fb = fs::path(b) / f;
+    InputJson ma = read_json_file(fa.string()), mb = read_json_file(fb.string());
+    InputJson ra = ma["recipe"], rb = mb["recipe"];
+    ma.erase("recipe");
+    mb.erase("recipe");
+    EXPECT_EQ(ma, mb) << f;
+    const auto same_file = [&](const InputJson& x, const InputJson& y) {
+      EXPECT_TRUE(fs::equivalent(fa.parent_path() / x.get<std::string>(), fb.parent_path() / y.get<std::string>())) << x << " vs " << y;
+    };
+    for (const char* key : {"base", "calibration"})
+      if (ra.contains(key) || rb.contains(key)) {
+        same_file(ra[key], rb[key]);
+        ra.erase(key);
+        rb.erase(key);
+      }
+    ASSERT_EQ(ra["experts"].size(), rb["experts"].size());
+    for (std::size_t i = 0; i < ra["experts"].size(); ++i) {
+      same_file(ra["experts"][i]["path"], rb["experts"][i]["path"]);
+      ra["experts"][i].erase("path");
+      rb["experts"][i].erase("path");
+    }
+    EXPECT_EQ(ra, rb) << f << ": the recipe points differ in more than where they were written";
+  }
 }
 
 }  // namespace pwmerge::test

@@ -67,5 +67,9 @@ int run_cli(const std::string& args, std::string* out = nullptr, std::string* er
 
 // Every regular file of two folders, byte for byte (gtest expectations naming the file).
 void expect_same_tree(const std::string& a, const std::string& b);
+// Two outputs of one merge written to different folders: every file byte for byte but
+// pwmerge.json, which must be equal but for its recipe point, whose paths (relative to each
+// output's folder) must name the same files.
+void expect_same_output_elsewhere(const std::string& a, const std::string& b);
 
 }  // namespace pwmerge::test

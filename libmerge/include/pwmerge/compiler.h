@@ -75,6 +75,9 @@ struct CompileRequest {
   // Files read besides the base and the experts (calibration data, a context file): like them,
   // never replaced or written into by the output.
   std::vector<std::string> other_inputs;
+  // The recipe point each output records (manifest.h "recipe"), given the output's final
+  // folder and its lambda; unset: none is recorded.
+  std::function<Json(const std::string& folder, double lambda)> recipe_point;
 };
 
 struct VariantReport {

@@ -14,7 +14,9 @@
 //    "inputs":    {"base": {"files": [F]}, "experts": [{"name", "files": [F]}]}   (no base: adapters alone)
 //    "outputs":   [F],   F = {"path", "bytes", "sha256"}, paths relative to their folder
 //    "modules":   [{"module", "rank", "dropped_energy_fraction", "diagnostics"}]
-//    "out_rank":  N}     (adapter output truncated to N only; then every module has its dropped energy)
+//    "out_rank":  N,     (adapter output truncated to N only; then every module has its dropped energy)
+//    "recipe":    the one-merge recipe this output is, paths relative to the output folder
+//                 (recipe.h; `pwmerge run OUT/pwmerge.json` re-runs it)}
 //
 // Contract
 //  * to_json() writes the keys in the order above; from_json(to_json()) gives the manifest back.
@@ -90,6 +92,7 @@ struct Manifest {
   std::vector<FileRecord> outputs;   // every file of the output but pwmerge.json, path order
   std::vector<ModuleReport> modules; // module name order
   std::optional<std::int64_t> out_rank;
+  Json recipe;  // null: not recorded (outputs of earlier versions, routed merges)
 
   double lambda() const;
   Json to_json() const;

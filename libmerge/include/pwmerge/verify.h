@@ -46,7 +46,8 @@ VerifyReport verify_output(const std::string& base_folder, const std::string& me
 // its lambdas are ignored) with the format, dtype, out_rank and lambda that `manifest` (the
 // pwmerge.json of `merged_folder`) records, into a scratch folder beside it, then compares:
 // the same file list, every file byte for byte, pwmerge.json by value with its "tool" entry
-// aside (another pwmerge version may re-run it). Each difference is appended to `report` naming the file; the
+// (another pwmerge version may re-run it) and its "recipe" (where the inputs were found; the
+// "inputs" digests say what they are) aside. Each difference is appended to `report` naming the file; the
 // scratch folder is removed whatever happens. Throws what compile() throws.
 void recompute_output(const CompileRequest& request, const std::string& merged_folder, const Manifest& manifest, VerifyReport* report);
 

@@ -89,6 +89,28 @@ struct Recipe {
   std::vector<RecipeUnit> units;  // the expanded grid, in unit order
 };
 
+// One output as a recipe: what pwmerge.json embeds as "recipe" (manifest.h), written by
+// `static` and `run` alike, so a one-merge recipe and the same flags give the same bytes.
+// to_json() is a recipe document without output.dir, every path relative to `folder` (the
+// output's own folder), every parameter of the method given (defaults resolved), one lambda.
+struct RecipePoint {
+  std::string base;  // absolute folder, or "" (none)
+  std::vector<std::pair<std::string, std::string>> experts;  // (name, absolute folder), bank order
+  std::string interface = "auto";  // auto | none | gr00t-n1.5 | an absolute profile file
+  bool allow_interface_changes = false;
+  std::string calibration;  // absolute, or ""
+  MergeOptions options;     // resolved, one lambda
+  OutputFormat format = OutputFormat::kCheckpoint;
+  OutputDtype dtype = OutputDtype::kBase;
+  std::optional<std::int64_t> out_rank;
+  Json to_json(const std::string& folder) const;
+};
+
+// The recipe a manifest embeds, read as a recipe whose folder is `output_folder` (its one
+// unit's name is unused: the output is that folder). kConfig naming the manifest when it
+// records none or the point does not parse.
+Recipe parse_recipe_point(const Json& point, const std::string& manifest_path, const std::string& output_folder);
+
 // Reads and validates RECIPE (see above). With an experts list every unit's options are also
 // checked against the bank size (MergeOptions::is_valid); with experts_dir the runner does it.
 Recipe parse_recipe(const std::string& path);
