@@ -23,6 +23,7 @@ add_library(pwmerge_merge
   src/interface.cpp
   src/compiler.cpp
   src/manifest.cpp
+  src/proxies.cpp
   src/output_plan.cpp
   src/interface_proof.cpp
   src/fold.cpp

@@ -205,6 +205,7 @@ class Compilation {
   ModuleResult fold_all_unchecked(const BankModule& module, Dtype dtype) const {
     throw_if_cancelled();
     const ModuleUpdate update = request_.merge->update(module);
+    if (request_.observe_update) request_.observe_update(module, update);
     const std::size_t numel = module.rows * module.cols;
     const std::unique_ptr<float[]> w0 = read_weights(*request_.base, module);
     const RowMajorF a = update.is_dense() ? RowMajorF() : RowMajorF(update.low_rank.a.cast<float>());
@@ -227,6 +228,11 @@ class Compilation {
     const LowRankUpdate update = adapter_update(module, merged, options_, &truncation);
     // Merge::rank() and Merge::update() disagreeing is a bug in the method, not an input problem.
     PWM_ASSERT(update.rank() == planned_rank(module, request_, options_));
+    if (request_.observe_update) {
+      ModuleUpdate written;
+      written.low_rank = update;
+      request_.observe_update(module, written);
+    }
     ModuleResult r;
     r.report = {module.module, update.rank(), truncation.dropped_energy_fraction, merged.diagnostics};
     for (const auto& v : variants_) {

@@ -78,6 +78,9 @@ struct CompileRequest {
   // The recipe point each output records (manifest.h "recipe"), given the output's final
   // folder and its lambda; unset: none is recorded.
   std::function<Json(const std::string& folder, double lambda)> recipe_point;
+  // Called from the worker threads with each module's update as written before lambda (an
+  // adapter's truncated to out_rank): measurements beside the merge (proxies.h). Thread-safe.
+  std::function<void(const BankModule& module, const ModuleUpdate& update)> observe_update;
 };
 
 struct VariantReport {
