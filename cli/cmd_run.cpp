@@ -12,17 +12,22 @@
 // sizes and sha256: a re-submitted job array skips it. Without --force any other occupied
 // destination is refused.
 #include "common.h"
+#include "eval_hook.h"
 #include "merge_io.h"
+#include "report.h"
 
 #include <pwmerge/compiler.h>
 #include <pwmerge/error.h>
 #include <pwmerge/formats/folder.h>
+#include <pwmerge/formats/output.h>
 #include <pwmerge/formats/sha256.h>
 #include <pwmerge/manifest.h>
 #include <pwmerge/methods.h>
+#include <pwmerge/proxies.h>
 #include <pwmerge/recipe.h>
 #include <pwmerge/verify.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 
@@ -101,6 +106,14 @@ std::string size_text(std::uint64_t bytes) {
 // `pwmerge run OUT/pwmerge.json`: the recipe point the manifest records, merged again into a
 // scratch folder beside OUT and compared with OUT file by file (verify --recompute's check,
 // with the inputs found from the recorded point instead of from flags).
+// A results file appears complete or not at all (another shard may be gathering the report).
+void write_result_file(const std::string& path, const Json& result) {
+  fs::create_directories(fs::path(path).parent_path());
+  const std::string staged = staging_path_for(path);
+  write_text_file(staged, result.dump(2) + "\n");
+  rename_into_place(staged, path, true);
+}
+
 int rerun_manifest(const RunArgs& args) {
   if (args.plan || args.shard != "0/1" || args.force) throw UsageError("--plan, --shard and --force apply to recipes, not to a pwmerge.json");
   fs::path folder = fs::path(args.recipe).parent_path();
@@ -195,10 +208,12 @@ int run_recipe(const RunArgs& args) {
   log_line("recipe " + args.recipe + ": " + std::to_string(to_run) + " of " + std::to_string(plan.size()) + " units to merge (shard " + args.shard +
            ", " + std::to_string(recipe.units.size()) + " units in all)");
   if (to_run > 0) fs::create_directories(recipe.output.dir);
+  const fs::path results = fs::path(recipe.output.dir) / kResultsFolder;
+  std::size_t failed_points = 0;
   for (std::size_t u = 0; u < plan.size(); ++u) {
     PlannedUnit& p = plan[u];
     if (p.complete) continue;
-    Stopwatch unit_clock;
+    const ResourceUse before = clock.use();
     CompileRequest request = in.request();
     if (calibration) request.other_inputs.push_back(calibration->path());
     request.other_inputs.push_back(recipe.source);
@@ -208,6 +223,11 @@ int run_recipe(const RunArgs& args) {
     options.out_dir = (fs::path(recipe.output.dir) / p.unit->name).string();
     const bool calibrated = method_info(p.unit->options.method).needs_calibration;  // as static, which takes --calib for ssr only
     request.recipe_point = recipe_point_of(in, p.unit->options, options, calibrated ? recipe.calibration : "");
+    std::optional<ProxyCollector> proxies;
+    if (recipe.evaluate.proxies) {
+      proxies.emplace(bank);
+      request.observe_update = [&proxies](const BankModule& module, const ModuleUpdate& update) { proxies->add(module, update); };
+    }
     options.force = true;  // checked above: the destination is free, or replacing it was asked for
     log_line("merging " + p.unit->name + " (" + method_name(p.unit->options.method) + ", " + std::to_string(bank.size()) + " experts) into " +
              options.out_dir);
@@ -218,10 +238,56 @@ int run_recipe(const RunArgs& args) {
         bar.update(done, total);
       });
     }
-    units[u]["timings"] = unit_clock.use().to_json();
+    const ResourceUse after = clock.use();
+    Json result = {{"unit", p.index},
+                   {"name", p.unit->name},
+                   {"line", p.unit->line},
+                   {"method", method_name(p.unit->options.method)},
+                   {"merge", p.merge->record()},
+                   {"format", output_format_name(recipe.output.format)},
+                   {"output_bytes", p.output_bytes},
+                   // CPU is this unit's; peak RSS is the process's so far (the kernel keeps no per-unit peak)
+                   {"timings", {{"wall_s", after.wall_s - before.wall_s}, {"cpu_s", after.cpu_s - before.cpu_s}, {"peak_rss_bytes", after.peak_rss_bytes}}}};
+    Json points = Json::array();
+    const std::vector<std::string> folders = p.unit->folders();
+    bool unit_ok = true;
+    for (std::size_t k = 0; k < folders.size(); ++k) {
+      const double lambda = p.unit->options.lambdas[k];
+      Json point = {{"lambda", lambda}, {"folder", folders[k]}, {"status", "ok"}};
+      if (proxies) point["proxies"] = proxies->to_json(lambda);
+      if (!recipe.evaluate.command.empty()) {
+        fs::create_directories(results);
+        std::string stem = folders[k];
+        std::replace(stem.begin(), stem.end(), '/', '_');
+        const fs::path destination = fs::absolute(fs::path(recipe.output.dir) / folders[k]).lexically_normal();
+        const HookOutcome hook = run_hook(recipe.evaluate.command, destination.string(), (results / (stem + ".hook.json")).string(),
+                                          (results / (stem + ".hook.log")).string(), recipe.evaluate.timeout_s);
+        point["hook"] = {{"exit_code", hook.exit_code}, {"seconds", hook.seconds}, {"log", stem + ".hook.log"}};
+        point["scores"] = hook.scores;
+        if (!hook.ok) {
+          point["status"] = "failed";
+          point["problem"] = hook.problem;
+          unit_ok = false;
+          ++failed_points;
+          log_line(folders[k] + ": " + hook.problem);
+        }
+      }
+      points.push_back(std::move(point));
+    }
+    result["status"] = unit_ok ? "ok" : "failed";
+    result["points"] = std::move(points);
+    write_result_file((results / (p.unit->name + ".json")).string(), result);
+    units[u]["timings"] = result["timings"];
+    units[u]["status"] = result["status"];
   }
+  const std::size_t rows = write_report(recipe.output.dir);
+  log_line("report of " + std::to_string(rows) + " outputs: " + (fs::path(recipe.output.dir) / "report.html").string());
   if (args.json) std::printf("%s\n", Json({{"command", "run"}, {"shard", args.shard}, {"units", units}, {"timings", clock.use().to_json()}}).dump(2).c_str());
   else std::printf("ran %zu units (%zu already complete) in %.2f s\n", to_run, plan.size() - to_run, clock.seconds());
+  if (failed_points) {
+    log_line(std::to_string(failed_points) + " outputs failed their evaluation hook (see the report and " + results.string() + ")");
+    return kExitError;
+  }
   return kExitOk;
 }
 

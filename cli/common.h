@@ -76,5 +76,6 @@ Command add_calib(CLI::App& app);
 Command add_methods(CLI::App& app);
 Command add_serve(CLI::App& app);
 Command add_run(CLI::App& app);
+Command add_report(CLI::App& app);
 
 }  // namespace pwmerge::cli

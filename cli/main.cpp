@@ -20,7 +20,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("pwmerge ") + pwmerge::kVersion + " (" + pwmerge::kGitCommit + ")");
   const std::vector<Command> commands = {add_synth(app), add_static(app), add_inspect(app), add_verify(app),
-                                         add_route(app), add_serve(app), add_calib(app), add_methods(app), add_run(app)};
+                                         add_route(app), add_serve(app), add_calib(app), add_methods(app), add_run(app), add_report(app)};
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

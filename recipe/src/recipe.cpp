@@ -135,7 +135,7 @@ struct Axis {
 
 // The units of one merge entry: the product of its axes, the first axis slowest.
 void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t index, const std::vector<double>& weights,
-                  std::optional<std::size_t> expert_count, Recipe& recipe) {
+                  std::size_t expert_count, Recipe& recipe) {  // expert_count 0: not known yet
   if (!entry.IsMap()) in.fail(entry, "merges[]", "must be a mapping with a method");
   const YAML::Node keys_node = entry["method"];
   if (!keys_node) in.fail(entry, "method", "is missing: every merge entry names its method");
@@ -204,7 +204,7 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
     if (lambda_given && lambdas.size() == 1) unit.name += "-lambda-" + number_text(lambdas.front());
     unit.lambda_subfolders = lambdas.size() > 1;
     std::string problem;
-    if (expert_count && !unit.options.is_valid(*expert_count, &problem)) in.fail(entry, "", problem);
+    if (expert_count > 0 && !unit.options.is_valid(expert_count, &problem)) in.fail(entry, "", problem);
     recipe.units.push_back(std::move(unit));
     std::size_t i = axes.size();
     while (i > 0 && ++at[i - 1] == axes[i - 1].values.size()) at[--i] = 0;
@@ -219,7 +219,20 @@ Recipe parse_document(const RecipeReader& in, const YAML::Node& root, bool point
   recipe.source = path;
   std::optional<YAML::Node> merges, experts, output;
   for (const auto& [key, value] : in.mapping(root, "", {"base", "experts", "experts_dir", "interface", "allow_interface_changes", "calibration",
-                                                        "output", "merges"})) {
+                                                        "output", "merges", "evaluate"})) {
+    if (key == "evaluate") {
+      for (const auto& [k, v] : in.mapping(value, key, {"proxies", "command", "timeout_s"})) {
+        if (k == "proxies") recipe.evaluate.proxies = in.boolean(v, k);
+        else if (k == "timeout_s") {
+          recipe.evaluate.timeout_s = in.number(v, k);
+          if (recipe.evaluate.timeout_s <= 0) in.fail(v, k, "must be > 0");
+        } else {
+          const std::string where = path + ":" + std::to_string(v.Mark().line + 1);
+          recipe.evaluate.command = split_command(in.text(v, k), where);
+        }
+      }
+      continue;
+    }
     if (key == "base") recipe.base = in.model(value, key);
     else if (key == "experts_dir") recipe.experts_dir = in.path(value, key);
     else if (key == "interface") {
@@ -279,7 +292,7 @@ Recipe parse_document(const RecipeReader& in, const YAML::Node& root, bool point
   }
   if (!have_dir && !point) in.fail(*output, "output.dir", "is missing: where the points are written");
   if (!merges || !merges->IsSequence() || merges->size() == 0) in.fail(merges ? *merges : root, "merges", "must be a non-empty list of merge entries");
-  const std::optional<std::size_t> expert_count = experts ? std::optional(recipe.experts.size()) : std::nullopt;  // else known once listed
+  const std::size_t expert_count = experts ? recipe.experts.size() : 0;  // experts_dir: known once listed
   for (std::size_t i = 0; i < merges->size(); ++i) expand_entry(in, (*merges)[i], i, weights, expert_count, recipe);
 
   std::map<std::string, int> names;
@@ -363,6 +376,41 @@ Json RecipePoint::to_json(const std::string& folder) const {
   merge["lambda"] = options.lambdas.front();
   j["merges"] = Json::array({merge});
   return j;
+}
+
+std::vector<std::string> split_command(const std::string& text, const std::string& source) {
+  std::vector<std::string> words;
+  std::string word;
+  bool in_word = false;
+  char quote = 0;
+  for (std::size_t i = 0; i < text.size(); ++i) {
+    const char c = text[i];
+    if (quote == '\'') {
+      if (c == '\'') quote = 0;
+      else word += c;
+    } else if (quote == '"') {
+      if (c == '"') quote = 0;
+      else if (c == '\\' && i + 1 < text.size() && std::string_view("\"\\$`").find(text[i + 1]) != std::string_view::npos) word += text[++i];
+      else word += c;
+    } else if (c == '\'' || c == '"') {
+      quote = c;
+      in_word = true;
+    } else if (c == '\\') {
+      if (i + 1 < text.size()) word += text[++i];
+      in_word = true;
+    } else if (c == ' ' || c == '\t' || c == '\n') {
+      if (in_word) words.push_back(std::move(word));
+      word.clear();
+      in_word = false;
+    } else {
+      word += c;
+      in_word = true;
+    }
+  }
+  if (quote) throw_error(ErrorCategory::kConfig, source, std::string("key 'command': an unclosed ") + quote + " quote");
+  if (in_word) words.push_back(std::move(word));
+  if (words.empty()) throw_error(ErrorCategory::kConfig, source, "key 'command': is empty");
+  return words;
 }
 
 std::pair<std::size_t, std::size_t> parse_shard(const std::string& text) {

@@ -8,7 +8,9 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <set>
 
@@ -43,6 +45,15 @@ class RunRecipe : public ::testing::Test {
     return err;
   }
 
+  // The unit folders a run wrote under `dir` (its results/ and report files aside).
+  std::set<std::string> units_in(const std::string& dir) const {
+    std::set<std::string> units;
+    if (fs::exists(path(dir)))
+      for (const auto& e : fs::directory_iterator(path(dir)))
+        if (e.is_directory() && e.path().filename() != "results") units.insert(e.path().filename().string());
+    return units;
+  }
+
   static std::unique_ptr<TempDir> dir_;
   std::unique_ptr<TempDir> work_;
 };
@@ -57,9 +68,8 @@ TEST_F(RunRecipe, AGridGivesTheBytesOfTheSameStaticMerges) {
   ASSERT_EQ(run_cli("run " + file, &out, &err), 0) << err;
   // Names: the method, each parameter the entry sets (registry order), a single lambda in the
   // name and several as lambda-<value> subfolders.
-  std::set<std::string> units;
-  for (const auto& e : fs::directory_iterator(path("out"))) units.insert(e.path().filename().string());
-  EXPECT_EQ(units, (std::set<std::string>{"ties-density-0.1", "ties-density-0.3", "tsv-lambda-0.3", "ssr"}));
+  EXPECT_EQ(units_in("out"), (std::set<std::string>{"ties-density-0.1", "ties-density-0.3", "tsv-lambda-0.3", "ssr"}));
+  for (const char* report : {"report.json", "report.csv", "report.html", "results/ssr.json"}) EXPECT_TRUE(fs::exists(path("out/") + report)) << report;
   // The static merges written where the recipe wrote its units (each manifest's recipe point
   // holds paths relative to its own folder).
   fs::rename(path("out"), path("recipe-out"));
@@ -101,24 +111,24 @@ TEST_F(RunRecipe, ShardsRunEveryUnitOnceWithTheUnshardedBytes) {
     const std::string file = recipe(merges, "{dir: " + dir + ", format: adapter}");
     std::multiset<std::string> seen;
     for (std::size_t i = 0; i < n; ++i) {
-      std::set<std::string> before;
-      if (fs::exists(path(dir)))
-        for (const auto& e : fs::directory_iterator(path(dir))) before.insert(e.path().filename().string());
+      const std::set<std::string> before = units_in(dir);
       std::string err;
       ASSERT_EQ(run_cli("run " + file + " --shard " + std::to_string(i) + "/" + std::to_string(n), nullptr, &err), 0) << err;
-      for (const auto& e : fs::directory_iterator(path(dir)))
-        if (!before.count(e.path().filename().string())) seen.insert(e.path().filename().string());
+      for (const auto& u : units_in(dir))
+        if (!before.count(u)) seen.insert(u);
     }
     EXPECT_EQ(seen.size(), 5u);  // each unit exactly once
     EXPECT_EQ(std::set<std::string>(seen.begin(), seen.end()).size(), 5u);
-    expect_same_tree(path("whole"), path(dir));
+    ASSERT_EQ(units_in(dir), units_in("whole"));
+    for (const auto& u : units_in("whole")) expect_same_tree(path("whole/" + u), path(dir + "/" + u));
+    // The last shard's report gathers every shard's results.
+    const InputJson report = read_json_file(path(dir + "/report.json"));
+    EXPECT_EQ(report["rows"].size(), 5u);
   }
   // Unit i goes to shard i mod N: shard 1 of 2 holds units 1 and 3.
   const std::string file = recipe(merges, "{dir: one-shard, format: adapter}");
   ASSERT_EQ(run_cli("run " + file + " --shard 1/2"), 0);
-  std::set<std::string> got;
-  for (const auto& e : fs::directory_iterator(path("one-shard"))) got.insert(e.path().filename().string());
-  EXPECT_EQ(got, (std::set<std::string>{"ties-density-0.2", "wa"}));
+  EXPECT_EQ(units_in("one-shard"), (std::set<std::string>{"ties-density-0.2", "wa"}));
   for (const char* bad : {"2/2", "1", "a/2", "0/0"}) EXPECT_NE(refusal("run " + file + " --shard " + bad).find("--shard"), std::string::npos);
 }
 
@@ -167,6 +177,67 @@ TEST_F(RunRecipe, AnOutputsRecordedPointMergesAgainToTheSameBytes) {
   // A static output records its point too.
   ASSERT_EQ(run_cli("static --method tsv --format adapter --experts-dir " + bank() + "/experts --out " + path("adapter")), 0);
   EXPECT_EQ(run_cli("run " + path("adapter/pwmerge.json"), nullptr, &err), 0) << err;
+}
+
+TEST_F(RunRecipe, ProxiesHookAndReport) {
+  // The hook gets its output folder and result path; it scores the number of files in the
+  // output, logs the path, and fails for ties outputs.
+  const std::string hook = path("hook.sh");
+  write_file(hook,
+             "echo \"evaluating $1\" >&2\n"
+             "case \"$1\" in *ties*) exit 4;; esac\n"
+             "printf '{\"files\": %s, \"label\": \"x\"}' \"$(ls \"$1\" | wc -l)\" > \"$2\"\n");
+  const std::string file =
+      recipe("  - {method: wa}\n  - {method: ta, lambda: [0.5, 1]}\n  - {method: ties}\n", "{dir: out, format: adapter}",
+             "evaluate: {proxies: true, command: \"sh '" + hook + "' {output} {result}\", timeout_s: 60}\n");
+  std::string out, err;
+  EXPECT_EQ(run_cli("run " + file, &out, &err), 1) << err;  // a failed hook fails the run, after every unit
+  EXPECT_NE(err.find("ties: the hook exited with status 4"), std::string::npos) << err;
+  const InputJson report = read_json_file(path("out/report.json"));
+  ASSERT_EQ(report["rows"].size(), 4u);
+  std::map<std::string, InputJson> row;
+  for (const auto& r : report["rows"]) row[r["folder"].get<std::string>()] = r;
+  // Proxies: WA is TA / 3, and lambda scales retention.
+  for (std::size_t t = 0; t < 3; ++t) {
+    const double ta1 = row["ta/lambda-1"]["retention"][t].get<double>();
+    EXPECT_NEAR(row["wa"]["retention"][t].get<double>(), ta1 / 3, 1e-9);
+    EXPECT_NEAR(row["ta/lambda-0.5"]["retention"][t].get<double>(), ta1 / 2, 1e-9);
+  }
+  // Hook scores: the number of files the adapter output holds (config, weights, manifest, metadata).
+  const auto files = regular_files_below(path("out/wa"));
+  std::size_t top_level = 0;
+  for (const auto& f : files) top_level += f.find('/') == std::string::npos ? 1 : 0;
+  EXPECT_EQ(row["wa"]["scores"]["files"].get<double>(), static_cast<double>(top_level + 1));  // + experiment_cfg/
+  EXPECT_FALSE(row["wa"]["scores"].contains("label")) << "only numbers join the report";
+  EXPECT_EQ(row["wa"]["status"], "ok");
+  EXPECT_EQ(row["ties"]["status"], "failed");
+  EXPECT_NE(row["ties"]["problem"].get<std::string>().find("status 4"), std::string::npos);
+  const std::string log = std::string(reinterpret_cast<const char*>(read_file(path("out/results/ta_lambda-0.5.hook.log")).data()),
+                                      read_file(path("out/results/ta_lambda-0.5.hook.log")).size());
+  EXPECT_NE(log.find("evaluating " + path("out/ta/lambda-0.5")), std::string::npos) << log;
+  // The report: the CSV has a row per output and the score column; the page a table row per output.
+  const auto csv_bytes = read_file(path("out/report.csv"));
+  const std::string csv(reinterpret_cast<const char*>(csv_bytes.data()), csv_bytes.size());
+  EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), 5);
+  EXPECT_NE(csv.find(",score.files\n"), std::string::npos) << csv;
+  const auto html_bytes = read_file(path("out/report.html"));
+  const std::string html(reinterpret_cast<const char*>(html_bytes.data()), html_bytes.size());
+  std::size_t rows_in_page = 0;
+  for (std::size_t at = html.find("<tr class=\"point\">"); at != std::string::npos; at = html.find("<tr class=\"point\">", at + 1)) ++rows_in_page;
+  EXPECT_EQ(rows_in_page, 4u);
+  for (const char* part : {"id=\"heatmap\"", "class=\"chart curve\"", "id=\"time-bars\"", "id=\"memory-bars\""})
+    EXPECT_NE(html.find(part), std::string::npos) << part;
+  const auto count = [&html](const std::string& what) {
+    std::size_t n = 0;
+    for (std::size_t at = html.find(what); at != std::string::npos; at = html.find(what, at + 1)) ++n;
+    return n;
+  };
+  EXPECT_EQ(count("http"), count("http://www.w3.org/2000/svg")) << "nothing fetched: the only URL is the SVG namespace";
+  EXPECT_EQ(count("<script src"), 0u);
+  // pwmerge report gathers the same rows again.
+  fs::remove(path("out/report.json"));
+  ASSERT_EQ(run_cli("report " + path("out"), &out), 0);
+  EXPECT_EQ(read_json_file(path("out/report.json")), report);
 }
 
 TEST_F(RunRecipe, PlanChecksEverythingAndWritesNothing) {

@@ -9,6 +9,7 @@
 //   allow_interface_changes: false
 //   calibration: bank/calib.safetensors  # ssr entries
 //   output: {dir: merged, format: checkpoint, dtype: base, out_rank: 8, threads: 0}
+//   evaluate: {proxies: true, command: "python eval.py --checkpoint {output} --result {result}"}
 //   merges:
 //     - method: ties
 //       lambda: [0.6, 0.8, 1.0]          # a list is a grid axis
@@ -77,6 +78,18 @@ struct RecipeUnit {
   std::vector<std::string> folders() const;  // the output folders, relative to output.dir
 };
 
+// evaluate: {proxies: true, command: "python eval.py --checkpoint {output} --result {result}", timeout_s: 3600}
+struct RecipeEvaluate {
+  bool proxies = false;
+  std::vector<std::string> command;  // argv, split as a POSIX shell splits words (quotes, backslashes); empty: none
+  double timeout_s = 3600;
+};
+
+// Splits a command line into words the way a POSIX shell does for quotes and backslashes (no
+// expansion of any kind: no variables, globs or pipes; the words are run without a shell).
+// kConfig naming `source` for an unbalanced quote or an empty command.
+std::vector<std::string> split_command(const std::string& text, const std::string& source);
+
 struct Recipe {
   std::string source;  // the recipe file
   std::string base;    // absolute path, Hub id, or "" (none)
@@ -86,6 +99,7 @@ struct Recipe {
   bool allow_interface_changes = false;
   std::string calibration;  // absolute, or ""
   RecipeOutput output;
+  RecipeEvaluate evaluate;
   std::vector<RecipeUnit> units;  // the expanded grid, in unit order
 };
 
