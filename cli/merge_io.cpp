@@ -33,6 +33,12 @@ BankInputs open_bank_inputs(const BankArgs& args, const std::function<void(std::
   if (!args.experts_dir.empty()) in.listed_folders.push_back(args.experts_dir);
   const std::string base_folder = resolve_model_path(args.base);  // a folder or a Hub id
   if (!base_folder.empty()) in.base.emplace(Checkpoint::open(base_folder));
+  // A Hub id names the base on the model card; a local folder its name.
+  if (!base_folder.empty()) {
+    std::filesystem::path folder = std::filesystem::absolute(base_folder).lexically_normal();
+    if (folder.filename().empty()) folder = folder.parent_path();  // "bank/base/"
+    in.base_model = base_folder != args.base ? args.base : folder.filename().string();
+  }
   std::vector<PeftAdapter> adapters;
   for (const auto& f : folders) adapters.push_back(f.open());
   std::vector<const PeftAdapter*> adapter_ptrs;
@@ -67,6 +73,7 @@ CompileRequest BankInputs::request() const {
   r.profile = profile;
   r.interface_checks_disabled = interface_checks_disabled;
   r.other_inputs = listed_folders;
+  r.base_model = base_model;
   return r;
 }
 

@@ -33,6 +33,7 @@ struct BankInputs {
   std::optional<Checkpoint> base;
   InterfaceProfile profile;
   std::string interface_spec;  // as given: auto | none | gr00t-n1.5 | FILE
+  std::string base_model;      // the base as a model card names it: its Hub id, or its folder's name
   bool interface_checks_disabled = false;
   std::unique_ptr<ExpertBank> bank;
   // --experts-dir: an output inside it would be taken for an expert by the next run.

@@ -66,7 +66,9 @@ std::string table(const Json& rows, const std::vector<std::string>& score_keys) 
     html += "<tr class=\"point\">";
     for (const auto& [key, title] : columns) {
       const Json v = r.value(key, Json(nullptr));
-      html += "<td" + std::string(v.is_number() ? " data-value=\"" + num(v.get<double>(), 17) + "\"" : "") + ">" + cell(v) + "</td>";
+      const bool bytes = key.size() > 6 && key.substr(key.size() - 6) == "_bytes" && v.is_number();
+      const std::string shown = bytes ? num(v.get<double>() / 1e6, 4) + " MB" : cell(v);
+      html += "<td" + std::string(v.is_number() ? " data-value=\"" + num(v.get<double>(), 17) + "\"" : "") + ">" + shown + "</td>";
     }
     for (const auto& k : score_keys) {
       const Json v = r["scores"].value(k, Json(nullptr));

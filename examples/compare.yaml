@@ -6,6 +6,7 @@ experts_dir: bank/experts
 calibration: bank/calib.safetensors     # for ssr
 interface: auto                         # gr00t-n1.5: the action interface stays frozen
 output: {dir: compare, format: checkpoint}
+evaluate: {proxies: true}               # retention, cosine, relative norm per output; compare/report.html
 merges:
   - {method: wa}
   - method: ties

@@ -40,4 +40,6 @@ cp "$root/examples/compare.yaml" "$out/compare.yaml"
 "$pwmerge" run --plan "$out/compare.yaml"
 "$pwmerge" run "$out/compare.yaml"
 "$pwmerge" verify --base "$out/bank/base" "$out/compare/ties-density-0.2/lambda-0.8"
-echo "done: merged checkpoint in $out/merged-wa, episode 0's routed policy in $out/routed-episode-0, the recipe's merges in $out/compare"
+"$pwmerge" run "$out/compare/tsv-lambda-0.3/pwmerge.json"   # its recorded recipe point, merged again and compared
+head -n 4 "$out/compare/report.csv"
+echo "done: merged checkpoint in $out/merged-wa, episode 0's routed policy in $out/routed-episode-0, the recipe's merges and report in $out/compare"

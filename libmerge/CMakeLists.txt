@@ -24,6 +24,7 @@ add_library(pwmerge_merge
   src/compiler.cpp
   src/manifest.cpp
   src/proxies.cpp
+  src/model_card.cpp
   src/output_plan.cpp
   src/interface_proof.cpp
   src/fold.cpp

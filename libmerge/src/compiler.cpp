@@ -15,6 +15,7 @@
 #include "gemm.h"
 #include "interface_proof.h"
 #include "lookahead.h"
+#include "model_card.h"
 #include "output_plan.h"
 #include "thread_pool.h"
 
@@ -311,6 +312,7 @@ class Compilation {
     std::set<std::string> handled(base.shard_names().begin(), base.shard_names().end());
     handled.emplace(kIndexFileName);
     handled.emplace(kManifestName);
+    handled.emplace(detail::kModelCardName);  // the merge's card replaces the base's
     for (const auto& f : frozen_files_) handled.insert(f.file);  // copied by copy_frozen_files
     for (const auto& rel : base_files_)
       if (!handled.count(rel))
@@ -475,8 +477,6 @@ class Compilation {
     VariantReport out;
     out.lambda = v.lambda;
     out.out_dir = v.relative;
-    std::vector<std::string> outputs = regular_files_below(v.folder.string());
-    outputs.erase(std::remove(outputs.begin(), outputs.end(), std::string(kManifestName)), outputs.end());
     Manifest& m = out.manifest;
     m.tool_version = kVersion;
     m.tool_commit = kGitCommit;
@@ -487,13 +487,18 @@ class Compilation {
     m.interface = std::move(interface);
     m.base_files = inputs.base;
     m.experts = inputs.experts;
-    m.outputs = hash_files(pool_, v.folder.string(), outputs, digests_);
     m.modules = report_.modules;
     m.out_rank = options_.out_rank;  // verify --recompute needs it
     if (request_.recipe_point) {
       const fs::path destination = fs::absolute(v.relative.empty() ? fs::path(options_.out_dir) : fs::path(options_.out_dir) / v.relative);
       m.recipe = request_.recipe_point(destination.lexically_normal().string(), v.lambda);
     }
+    // The model card is made from the manifest's other fields and is one of its outputs.
+    text(path_in(stage, v, std::string(detail::kModelCardName)), detail::model_card(m, request_.base_model));
+    std::vector<std::string> outputs = regular_files_below(v.folder.string());
+    outputs.erase(std::remove(outputs.begin(), outputs.end(), std::string(kManifestName)), outputs.end());
+    m.outputs = hash_files(pool_, v.folder.string(), outputs, digests_);
+
     write_text_file(path_in(stage, v, std::string(kManifestName)), m.to_json().dump(2) + "\n");
     return out;
   }

@@ -379,8 +379,32 @@ TEST_F(CliE2E, WaCheckpointCopiesEverythingElseByteForByte) {
   EXPECT_EQ(read_gr00t_metadata(base() + meta).embodiment_tags, (std::vector<std::string>{"gr1", "oxe_droid", "agibot_genie1"}));
   std::vector<std::string> expected_files = files_below(base());
   expected_files.push_back("pwmerge.json");
+  expected_files.push_back("README.md");  // the merge's model card
   std::sort(expected_files.begin(), expected_files.end());
   EXPECT_EQ(files_below(wa_output()), expected_files);
+}
+
+TEST_F(CliE2E, ModelCardFollowsTheHubConvention) {
+  // Front matter as the Hub reads it (huggingface_hub's ModelCard: YAML between --- lines).
+  const std::string card = slurp(wa_output() + "/README.md");
+  EXPECT_EQ(card.rfind("---\nbase_model: \"base\"\nlibrary_name: transformers\ntags:\n- merge\n- lora\n- pwmerge\n- \"wa\"\n---\n", 0), 0u) << card;
+  const nlohmann::json m = load_json(wa_output() + "/pwmerge.json");
+  for (const auto& e : m["inputs"]["experts"]) {
+    for (const auto& f : e["files"]) {
+      if (f["path"] != "adapter_model.safetensors") continue;
+      EXPECT_NE(card.find("| " + e["name"].get<std::string>() + " | `" + f["sha256"].get<std::string>() + "` |"), std::string::npos) << card;
+    }
+  }
+  EXPECT_NE(card.find("14 frozen tensors and 1 frozen files, verified identical"), std::string::npos) << card;
+  bool listed = false;
+  for (const auto& f : m["outputs"]) listed = listed || f["path"] == "README.md";
+  EXPECT_TRUE(listed) << "the card is an output the manifest hashes";
+  // An adapter's card is PEFT's kind.
+  const std::string adapter = scratch_ / "card-adapter";
+  ASSERT_EQ(run_cli("static --method ties --format adapter --experts-dir " + q(experts_dir()) + " --out " + q(adapter)), 0);
+  const std::string adapter_card = slurp(adapter + "/README.md");
+  EXPECT_EQ(adapter_card.rfind("---\nlibrary_name: peft\n", 0), 0u) << adapter_card;
+  EXPECT_NE(adapter_card.find("| density | 0.2 |"), std::string::npos) << adapter_card;
 }
 
 TEST_F(CliE2E, WaCheckpointManifestAndVerify) {

@@ -100,7 +100,7 @@ TEST_P(CliMethods, LambdaSweepGivesTheBytesOfSeparateRuns) {
   ASSERT_EQ(run_cli(static_cmd("--method " + method + " --lambda 0.8", out / "single")), 0);
   EXPECT_EQ(run_cli("verify --base " + base() + " " + (out / "sweep/lambda-0.3")), 0);
   expect_same_output_elsewhere(out / "single", out / "sweep/lambda-0.8");
-  EXPECT_EQ(regular_files_below(out / "single").size(), 7u);  // 3 shards, index, config.json, metadata.json, pwmerge.json
+  EXPECT_EQ(regular_files_below(out / "single").size(), 8u);  // 3 shards, index, config.json, metadata.json, README.md, pwmerge.json
 }
 
 std::string method_test_name(const ::testing::TestParamInfo<std::string>& p) {

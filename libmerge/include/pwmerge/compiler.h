@@ -13,7 +13,8 @@
 // normalization they were post-trained under) replaces the base's; only when no expert carries
 // one does the output keep the base's.
 //
-// Both write pwmerge.json: tool version, merge method and parameters, lambda, sha256 of every
+// Both write a model card, README.md (model_card.h; it replaces a base's README.md), and
+// pwmerge.json: tool version, merge method and parameters, lambda, sha256 of every
 // input file (the whole base; of each expert the files read) and output file, the interface
 // profile with the digests of every frozen tensor and file (with each file's source, "experts"
 // or "base"), and each module's rank and method diagnostics (manifest.h defines the file;
@@ -75,6 +76,8 @@ struct CompileRequest {
   // Files read besides the base and the experts (calibration data, a context file): like them,
   // never replaced or written into by the output.
   std::vector<std::string> other_inputs;
+  // The base as the model card's base_model names it (a Hub id, or the folder's name).
+  std::string base_model;
   // The recipe point each output records (manifest.h "recipe"), given the output's final
   // folder and its lambda; unset: none is recorded.
   std::function<Json(const std::string& folder, double lambda)> recipe_point;
