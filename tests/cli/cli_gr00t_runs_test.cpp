@@ -314,8 +314,7 @@ TEST_F(HubCache, ABaseNamedByHubIdIsResolvedOfflineAndMirroredByName) {
   expected.push_back("README.md");
   std::sort(expected.begin(), expected.end());
   EXPECT_EQ(names_below(out), expected);
-  const auto card = read_file(out + "/README.md");
-  EXPECT_NE(std::string(reinterpret_cast<const char*>(card.data()), card.size()).find("base_model: \"nvidia/GR00T-N1.5-3B\"\n"), std::string::npos)
+  EXPECT_NE(read_text(out + "/README.md").find("base_model: \"nvidia/GR00T-N1.5-3B\"\n"), std::string::npos)
       << "a base named by Hub id is named so on the card";
   const std::string plain = scratch_ / "plain";
   ASSERT_EQ(run_cli("static --base " + base() + " --experts-dir " + experts() + " --out " + plain), 0);

@@ -16,17 +16,6 @@ namespace pwmerge::test {
 namespace {
 namespace fs = std::filesystem;
 
-std::string text_of(const std::string& path) {
-  const auto bytes = read_file(path);
-  return std::string(reinterpret_cast<const char*>(bytes.data()), bytes.size());
-}
-
-std::size_t count(const std::string& text, const std::string& what) {
-  std::size_t n = 0;
-  for (std::size_t at = text.find(what); at != std::string::npos; at = text.find(what, at + 1)) ++n;
-  return n;
-}
-
 TEST(ReportInBrowser, LoadsWithoutConsoleErrorsAndShowsEveryOutput) {
   if (!fs::exists("/usr/bin/chromium")) GTEST_SKIP() << "chromium is not installed (apt-get install chromium to run this test)";
   const char* isolate = std::system("unshare -n true 2>/dev/null") == 0 ? "unshare -n" : std::system("unshare -rn true 2>/dev/null") == 0 ? "unshare -rn" : nullptr;
@@ -41,12 +30,12 @@ TEST(ReportInBrowser, LoadsWithoutConsoleErrorsAndShowsEveryOutput) {
                               "--disable-component-update --no-first-run --user-data-dir=" + (dir / "profile") +
                               " --enable-logging=stderr --v=0 --dump-dom file://" + (dir / "out/report.html") + " > " + (dir / "dom.html") +
                               " 2> " + (dir / "browser.log");
-  ASSERT_EQ(std::system(("timeout 120 " + command).c_str()), 0) << text_of(dir / "browser.log");
-  const std::string log = text_of(dir / "browser.log"), dom = text_of(dir / "dom.html");
-  EXPECT_EQ(count(log, ":CONSOLE"), 0u) << log;
-  EXPECT_EQ(count(dom, "<tr class=\"point\">"), 6u);  // wa, ties x 2 densities x 2 lambdas, tsv
-  for (const char* chart : {"id=\"heatmap\"", "id=\"time-bars\"", "id=\"memory-bars\""}) EXPECT_EQ(count(dom, chart), 1u) << chart;
-  EXPECT_EQ(count(dom, "class=\"chart curve\""), 3u);  // one per method
+  ASSERT_EQ(std::system(("timeout 120 " + command).c_str()), 0) << read_text(dir / "browser.log");
+  const std::string log = read_text(dir / "browser.log"), dom = read_text(dir / "dom.html");
+  EXPECT_EQ(count_of(log, ":CONSOLE"), 0u) << log;
+  EXPECT_EQ(count_of(dom, "<tr class=\"point\">"), 6u);  // wa, ties x 2 densities x 2 lambdas, tsv
+  for (const char* chart : {"id=\"heatmap\"", "id=\"time-bars\"", "id=\"memory-bars\""}) EXPECT_EQ(count_of(dom, chart), 1u) << chart;
+  EXPECT_EQ(count_of(dom, "class=\"chart curve\""), 3u);  // one per method
 }
 
 }  // namespace

@@ -212,28 +212,18 @@ TEST_F(RunRecipe, ProxiesHookAndReport) {
   EXPECT_EQ(row["wa"]["status"], "ok");
   EXPECT_EQ(row["ties"]["status"], "failed");
   EXPECT_NE(row["ties"]["problem"].get<std::string>().find("status 4"), std::string::npos);
-  const std::string log = std::string(reinterpret_cast<const char*>(read_file(path("out/results/ta_lambda-0.5.hook.log")).data()),
-                                      read_file(path("out/results/ta_lambda-0.5.hook.log")).size());
+  const std::string log = read_text(path("out/results/ta_lambda-0.5.hook.log"));
   EXPECT_NE(log.find("evaluating " + path("out/ta/lambda-0.5")), std::string::npos) << log;
   // The report: the CSV has a row per output and the score column; the page a table row per output.
-  const auto csv_bytes = read_file(path("out/report.csv"));
-  const std::string csv(reinterpret_cast<const char*>(csv_bytes.data()), csv_bytes.size());
+  const std::string csv = read_text(path("out/report.csv"));
   EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), 5);
   EXPECT_NE(csv.find(",score.files\n"), std::string::npos) << csv;
-  const auto html_bytes = read_file(path("out/report.html"));
-  const std::string html(reinterpret_cast<const char*>(html_bytes.data()), html_bytes.size());
-  std::size_t rows_in_page = 0;
-  for (std::size_t at = html.find("<tr class=\"point\">"); at != std::string::npos; at = html.find("<tr class=\"point\">", at + 1)) ++rows_in_page;
-  EXPECT_EQ(rows_in_page, 4u);
+  const std::string html = read_text(path("out/report.html"));
+  EXPECT_EQ(count_of(html, "<tr class=\"point\">"), 4u);
   for (const char* part : {"id=\"heatmap\"", "class=\"chart curve\"", "id=\"time-bars\"", "id=\"memory-bars\""})
     EXPECT_NE(html.find(part), std::string::npos) << part;
-  const auto count = [&html](const std::string& what) {
-    std::size_t n = 0;
-    for (std::size_t at = html.find(what); at != std::string::npos; at = html.find(what, at + 1)) ++n;
-    return n;
-  };
-  EXPECT_EQ(count("http"), count("http://www.w3.org/2000/svg")) << "nothing fetched: the only URL is the SVG namespace";
-  EXPECT_EQ(count("<script src"), 0u);
+  EXPECT_EQ(count_of(html, "http"), count_of(html, "http://www.w3.org/2000/svg")) << "nothing fetched: the only URL is the SVG namespace";
+  EXPECT_EQ(count_of(html, "<script src"), 0u);
   // pwmerge report gathers the same rows again.
   fs::remove(path("out/report.json"));
   ASSERT_EQ(run_cli("report " + path("out"), &out), 0);

@@ -126,6 +126,17 @@ int run_cli(const std::string& args, std::string* out, std::string* err) {
 }
 #endif
 
+std::string read_text(const std::string& path) {
+  const auto bytes = read_file(path);
+  return std::string(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+}
+
+std::size_t count_of(const std::string& text, const std::string& what) {
+  std::size_t n = 0;
+  for (std::size_t at = text.find(what); at != std::string::npos; at = text.find(what, at + 1)) ++n;
+  return n;
+}
+
 void expect_same_tree(const std::string& a, const std::string& b) {
   const auto files = regular_files_below(a);
   ASSERT_EQ(files, regular_files_below(b)) << a << " vs " << b;

@@ -45,6 +45,9 @@ void write_safetensors(const std::string& path, const std::vector<NamedTensor>& 
 void write_file(const std::string& path, const std::vector<std::byte>& bytes);
 void write_file(const std::string& path, const std::string& text);
 std::vector<std::byte> read_file(const std::string& path);
+std::string read_text(const std::string& path);  // the file's bytes as a string
+// How many times `what` occurs in `text` (overlapping occurrences counted).
+std::size_t count_of(const std::string& text, const std::string& what);
 
 // Reads a floating tensor of a file as a double matrix (rows = shape[0]).
 Eigen::MatrixXd read_matrix(const SafetensorsFile& file, const std::string& name);
