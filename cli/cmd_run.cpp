@@ -23,6 +23,8 @@
 #include <pwmerge/formats/sha256.h>
 #include <pwmerge/manifest.h>
 #include <pwmerge/methods.h>
+#include <pwmerge/module_overrides.h>
+#include <pwmerge/static_merge.h>
 #include <pwmerge/proxies.h>
 #include <pwmerge/recipe.h>
 #include <pwmerge/verify.h>
@@ -106,6 +108,27 @@ std::string size_text(std::uint64_t bytes) {
 // `pwmerge run OUT/pwmerge.json`: the recipe point the manifest records, merged again into a
 // scratch folder beside OUT and compared with OUT file by file (verify --recompute's check,
 // with the inputs found from the recorded point instead of from flags).
+// A unit's merge: its method over the bank, with its per-module overrides where it has some.
+std::unique_ptr<Merge> make_unit_merge(const BankInputs& in, const RecipeUnit& unit, const std::string& source, CalibrationInput* calibration,
+                                       unsigned threads) {
+  std::unique_ptr<Merge> merge = make_merge(in, unit.options, calibration, threads);
+  std::vector<ModuleOverride> overrides;
+  for (const auto& o : unit.overrides)
+    overrides.push_back({Pattern::compile(o.modules, source + ":" + std::to_string(o.line), "modules"), o.parameters,
+                         make_static_merge(*in.bank, o.options, in.base_ptr())});
+  return make_overridden_merge(std::move(merge), std::move(overrides));
+}
+
+Json overrides_json(const RecipeUnit& unit) {
+  Json list = Json::array();
+  for (const auto& o : unit.overrides) {
+    Json entry = {{"modules", o.modules}};
+    for (const auto& [key, value] : o.parameters.items()) entry[key] = value;
+    list.push_back(std::move(entry));
+  }
+  return list;
+}
+
 // A results file appears complete or not at all (another shard may be gathering the report).
 void write_result_file(const std::string& path, const Json& result) {
   fs::create_directories(fs::path(path).parent_path());
@@ -127,7 +150,7 @@ int rerun_manifest(const RunArgs& args) {
   std::optional<CalibrationInput> calibration;
   if (!recipe.calibration.empty()) calibration.emplace(recipe.calibration);
   const unsigned threads = args.threads.value_or(0);
-  const std::unique_ptr<Merge> merge = make_merge(in, unit.options, calibration ? &*calibration : nullptr, threads);
+  const std::unique_ptr<Merge> merge = make_unit_merge(in, unit, recipe.source, calibration ? &*calibration : nullptr, threads);
   CompileRequest request = in.request();
   if (calibration) request.other_inputs.push_back(calibration->path());
   request.merge = merge.get();
@@ -173,7 +196,9 @@ int run_recipe(const RunArgs& args) {
     if (!unit.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, where, error);
     if (unit.options.method == MergeMethod::kSSR && !calibration)
       throw_error(ErrorCategory::kConfig, where, "an ssr merge needs calibration data: calibration: FILE at the top of the recipe");
-    PlannedUnit p{&unit, i, make_merge(in, unit.options, calibration ? &*calibration : nullptr, threads)};
+    for (const auto& o : unit.overrides)
+      if (!o.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, recipe.source + ":" + std::to_string(o.line), error);
+    PlannedUnit p{&unit, i, make_unit_merge(in, unit, recipe.source, calibration ? &*calibration : nullptr, threads)};
     p.output_bytes = output_bytes(in, *p.merge, recipe);
     p.complete = true;
     const std::vector<std::string> folders = unit.folders();  // one per lambda
@@ -222,7 +247,7 @@ int run_recipe(const RunArgs& args) {
     CompileOptions options = compile_template;
     options.out_dir = (fs::path(recipe.output.dir) / p.unit->name).string();
     const bool calibrated = method_info(p.unit->options.method).needs_calibration;  // as static, which takes --calib for ssr only
-    request.recipe_point = recipe_point_of(in, p.unit->options, options, calibrated ? recipe.calibration : "");
+    request.recipe_point = recipe_point_of(in, p.unit->options, options, calibrated ? recipe.calibration : "", overrides_json(*p.unit));
     std::optional<ProxyCollector> proxies;
     if (recipe.evaluate.proxies) {
       proxies.emplace(bank);

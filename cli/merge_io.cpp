@@ -102,7 +102,7 @@ std::unique_ptr<Merge> make_merge(const BankInputs& in, const MergeOptions& opti
 }
 
 std::function<Json(const std::string&, double)> recipe_point_of(const BankInputs& in, const MergeOptions& options, const CompileOptions& output,
-                                                                const std::string& calibration) {
+                                                                const std::string& calibration, const Json& overrides) {
   namespace fs = std::filesystem;
   const auto absolute = [](const std::string& p) { return fs::absolute(p).lexically_normal().string(); };
   RecipePoint point;
@@ -113,6 +113,7 @@ std::function<Json(const std::string&, double)> recipe_point_of(const BankInputs
   point.allow_interface_changes = in.interface_checks_disabled;
   if (!calibration.empty()) point.calibration = absolute(calibration);
   point.options = options.resolved();
+  point.overrides = overrides;
   point.format = output.format;
   point.dtype = output.dtype;
   point.out_rank = output.out_rank;

@@ -70,8 +70,9 @@ std::unique_ptr<Merge> make_merge(const BankInputs& in, const MergeOptions& opti
 
 // CompileRequest::recipe_point for a merge of `options` over `in` written with `output`: the
 // one-merge recipe each output records (pwmerge/recipe.h), the same from static and from run.
+// `overrides` as a recipe entry gives them ([{"modules": PATTERN, parameter: value}]).
 std::function<Json(const std::string&, double)> recipe_point_of(const BankInputs& in, const MergeOptions& options, const CompileOptions& output,
-                                                                const std::string& calibration);
+                                                                const std::string& calibration, const Json& overrides = Json::array());
 
 struct OutputArgs {
   std::string out;

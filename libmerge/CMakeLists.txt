@@ -25,6 +25,7 @@ add_library(pwmerge_merge
   src/manifest.cpp
   src/proxies.cpp
   src/model_card.cpp
+  src/module_overrides.cpp
   src/output_plan.cpp
   src/interface_proof.cpp
   src/fold.cpp

@@ -1,6 +1,7 @@
 #include <pwmerge/recipe.h>
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/pattern.h>
 #include <pwmerge/methods.h>
 
 #include <yaml-cpp/yaml.h>
@@ -128,6 +129,24 @@ std::string kebab(std::string name) {
   return name;
 }
 
+// One value of parameter `p` of `method`, checked against the registry's range and choices.
+ParameterValue read_value(const RecipeReader& in, const MethodInfo& method, const ParameterInfo& p, const YAML::Node& n) {
+  const std::string& key = p.name;
+  ParameterValue v;
+  if (p.type == ParameterInfo::Type::kChoice) {
+    v.choice = in.text(n, key);
+    if (std::find(p.choices.begin(), p.choices.end(), v.choice) == p.choices.end()) in.fail(n, key, "'" + v.choice + "' is not one of " + p.range_text());
+    if (p.name == "space" && std::find(method.spaces.begin(), method.spaces.end(), v.choice) == method.spaces.end())
+      in.fail(n, key, method.name + " does not run in space " + v.choice);
+  } else if (p.type == ParameterInfo::Type::kInteger) {
+    v.integer = in.integer(n, key);
+  } else {
+    v.number = in.number(n, key);
+    if (const std::string problem = p.check(v.number); !problem.empty()) in.fail(n, key, problem);
+  }
+  return v;
+}
+
 struct Axis {
   const ParameterInfo* parameter;
   std::vector<ParameterValue> values;
@@ -144,10 +163,11 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
   if (!method) in.fail(keys_node, "method", "'" + method_name_text + "' is not a merge method (`pwmerge methods` lists them)");
   if (method->command != "static")
     in.fail(keys_node, "method", "'" + method->name + "' is run by `pwmerge " + method->command + "`, which recipes do not run yet");
-  std::set<std::string> allowed = {"method"};
+  std::set<std::string> allowed = {"method", "overrides"};
   for (const auto& p : method->parameters)
     if (p != "weights") allowed.insert(p);
   std::vector<Axis> axes;
+  std::optional<YAML::Node> overrides_node;
   std::vector<double> lambdas = {1.0};
   bool lambda_given = false;
   for (const auto& [key, value] : in.mapping(entry, "merges[]", allowed)) {
@@ -159,24 +179,44 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
       if (distinct.size() != lambdas.size()) in.fail(value, key, "lists a value twice");
       continue;
     }
+    if (key == "overrides") {
+      overrides_node = value;
+      continue;
+    }
     const ParameterInfo& p = *find_merge_parameter(key);
     Axis a{&p, {}};
-    a.values = in.axis<ParameterValue>(value, key, [&](const YAML::Node& n) {
-      ParameterValue v;
-      if (p.type == ParameterInfo::Type::kChoice) {
-        v.choice = in.text(n, key);
-        if (std::find(p.choices.begin(), p.choices.end(), v.choice) == p.choices.end()) in.fail(n, key, "'" + v.choice + "' is not one of " + p.range_text());
-        if (p.name == "space" && std::find(method->spaces.begin(), method->spaces.end(), v.choice) == method->spaces.end())
-          in.fail(n, key, method->name + " does not run in space " + v.choice);
-      } else if (p.type == ParameterInfo::Type::kInteger) {
-        v.integer = in.integer(n, key);
-      } else {
-        v.number = in.number(n, key);
-        if (const std::string problem = p.check(v.number); !problem.empty()) in.fail(n, key, problem);
-      }
-      return v;
-    });
+    a.values = in.axis<ParameterValue>(value, key, [&](const YAML::Node& n) { return read_value(in, *method, p, n); });
     axes.push_back(std::move(a));
+  }
+  // Overrides: a list of {modules: PATTERN, parameter: value, ...}, single values only.
+  struct OverrideSpec {
+    std::string modules;
+    int line;
+    std::vector<std::pair<const ParameterInfo*, ParameterValue>> values;
+  };
+  std::vector<OverrideSpec> override_specs;
+  if (overrides_node) {
+    if (!overrides_node->IsSequence() || overrides_node->size() == 0) in.fail(*overrides_node, "overrides", "must be a non-empty list of {modules: REGEX, parameter: value}");
+    if (!method->apply && !method->linear) in.fail(*overrides_node, "overrides", method->name + " takes no per-module overrides");
+    std::set<std::string> override_keys = {"modules"};
+    for (const auto& k : allowed)
+      if (k != "method" && k != "overrides" && k != "lambda") override_keys.insert(k);
+    for (const auto& item : *overrides_node) {
+      OverrideSpec spec{"", item.Mark().line + 1, {}};
+      for (const auto& [k, v] : in.mapping(item, "overrides[]", override_keys)) {
+        if (k == "modules") {
+          spec.modules = in.text(v, k);
+          Pattern::compile(spec.modules, in.source() + ":" + std::to_string(v.Mark().line + 1), "modules");  // refuses what RE2 cannot match
+        } else {
+          if (v.IsSequence()) in.fail(v, k, "an override takes one value, not a list (grid axes belong to the entry)");
+          const ParameterInfo& p = *find_merge_parameter(k);
+          spec.values.emplace_back(&p, read_value(in, *method, p, v));
+        }
+      }
+      if (spec.modules.empty()) in.fail(item, "modules", "is missing: an override names the modules it applies to");
+      if (spec.values.empty()) in.fail(item, "overrides[]", "sets no parameter");
+      override_specs.push_back(std::move(spec));
+    }
   }
   // Registry parameter order, whatever the order of the keys in the file.
   std::vector<std::string> order;
@@ -205,6 +245,18 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
     unit.lambda_subfolders = lambdas.size() > 1;
     std::string problem;
     if (expert_count > 0 && !unit.options.is_valid(expert_count, &problem)) in.fail(entry, "", problem);
+    for (const auto& spec : override_specs) {
+      RecipeOverride o{spec.modules, spec.line, unit.options, Json::object()};
+      for (const auto& [p, v] : spec.values) {
+        apply(o.options, *p, v);
+        o.parameters[p->name] = p->type == ParameterInfo::Type::kChoice    ? Json(v.choice)
+                                : p->type == ParameterInfo::Type::kInteger ? Json(v.integer)
+                                                                           : Json(v.number);
+      }
+      if (expert_count > 0 && !o.options.is_valid(expert_count, &problem))
+        throw_error(ErrorCategory::kConfig, in.source() + ":" + std::to_string(spec.line), "override of " + spec.modules + ": " + problem);
+      unit.overrides.push_back(std::move(o));
+    }
     recipe.units.push_back(std::move(unit));
     std::size_t i = axes.size();
     while (i > 0 && ++at[i - 1] == axes[i - 1].values.size()) at[--i] = 0;
@@ -372,6 +424,7 @@ Json RecipePoint::to_json(const std::string& folder) const {
     else if (p.type == ParameterInfo::Type::kInteger) merge[p.name] = *options.seed;
     else merge[p.name] = *(options.*numeric_option(p.name));
   }
+  if (!overrides.empty()) merge["overrides"] = overrides;
   PWM_ASSERT(options.lambdas.size() == 1);
   merge["lambda"] = options.lambdas.front();
   j["merges"] = Json::array({merge});

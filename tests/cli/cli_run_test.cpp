@@ -5,6 +5,7 @@
 
 #include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/json.h>
+#include <pwmerge/formats/safetensors.h>
 
 #include <gtest/gtest.h>
 
@@ -228,6 +229,51 @@ TEST_F(RunRecipe, ProxiesHookAndReport) {
   fs::remove(path("out/report.json"));
   ASSERT_EQ(run_cli("report " + path("out"), &out), 0);
   EXPECT_EQ(read_json_file(path("out/report.json")), report);
+}
+
+TEST_F(RunRecipe, OverridesMergeTheirModulesWithTheirOwnParameters) {
+  // ties at density 0.2, but 0.5 on the key projections: each module's factors must be those of
+  // the separate run that used its density.
+  const std::string file = recipe(
+      "  - method: ties\n"
+      "    density: 0.2\n"
+      "    overrides:\n"
+      "      - {modules: '.*\\.to_k', density: 0.5}\n",
+      "{dir: out, format: adapter}");
+  std::string err;
+  ASSERT_EQ(run_cli("run " + file, nullptr, &err), 0) << err;
+  const std::string experts = " --format adapter --experts-dir " + bank() + "/experts --out ";
+  ASSERT_EQ(run_cli("static --method ties --density 0.2" + experts + path("d02")), 0);
+  ASSERT_EQ(run_cli("static --method ties --density 0.5" + experts + path("d05")), 0);
+  const SafetensorsFile merged = SafetensorsFile::open(path("out/ties-density-0.2/adapter_model.safetensors"));
+  const SafetensorsFile low = SafetensorsFile::open(path("d02/adapter_model.safetensors")), high = SafetensorsFile::open(path("d05/adapter_model.safetensors"));
+  std::size_t overridden = 0, others = 0;
+  for (const auto& t : merged.tensors()) {
+    const bool key_projection = t.name.find(".to_k.") != std::string::npos;
+    const Eigen::MatrixXd expected = read_matrix(key_projection ? high : low, t.name);
+    EXPECT_TRUE(read_matrix(merged, t.name) == expected) << t.name;
+    (key_projection ? overridden : others) += 1;
+  }
+  EXPECT_GT(overridden, 0u);
+  EXPECT_GT(others, 0u);
+  // The manifest records the override on the merge and on each module it applied to.
+  const InputJson m = read_json_file(path("out/ties-density-0.2/pwmerge.json"));
+  EXPECT_EQ(m["merge"]["overrides"], InputJson::parse(R"([{"modules": ".*\\.to_k", "density": 0.5}])"));
+  for (const auto& module : m["modules"]) {
+    const bool key_projection = module["module"].get<std::string>().ends_with(".to_k");
+    EXPECT_EQ(module["diagnostics"].contains("override"), key_projection) << module.dump();
+  }
+  // Its recorded point carries the overrides, so it merges again to the same bytes.
+  EXPECT_EQ(run_cli("run " + path("out/ties-density-0.2/pwmerge.json"), nullptr, &err), 0) << err;
+  // Refusals: a list value, an unknown key, a bad pattern, a method without overrides.
+  EXPECT_NE(refusal("run " + recipe("  - {method: ties, overrides: [{modules: x, density: [0.1]}]}\n"), "out-refused").find("one value, not a list"),
+            std::string::npos);
+  EXPECT_NE(refusal("run " + recipe("  - {method: ties, overrides: [{modules: x, gamma: 0.1}]}\n"), "out-refused").find("key 'gamma'"),
+            std::string::npos);
+  EXPECT_NE(refusal("run " + recipe("  - {method: ties, overrides: [{modules: '(?<=a)b', density: 0.1}]}\n"), "out-refused").find("modules"),
+            std::string::npos);
+  EXPECT_NE(refusal("run " + recipe("  - {method: ssr, overrides: [{modules: x, ridge: 0.1}]}\n"), "out-refused").find("no per-module overrides"),
+            std::string::npos);
 }
 
 TEST_F(RunRecipe, PlanChecksEverythingAndWritesNothing) {

@@ -14,6 +14,8 @@
 //     - method: ties
 //       lambda: [0.6, 0.8, 1.0]          # a list is a grid axis
 //       density: [0.1, 0.2]
+//       overrides:                     # per-module parameters, first full match wins
+//         - {modules: 'action_head\..*', density: 0.5}
 //     - {method: tsv, lambda: 0.3}
 //
 // Every static method of the registry (methods.h) and every parameter it takes may appear in a
@@ -68,6 +70,16 @@ struct RecipeOutput {
   unsigned threads = 0;
 };
 
+// Per-module parameters of a merge entry: `overrides: [{modules: REGEX, density: 0.5}]`, the
+// first override whose RE2 pattern fully matches a module's name wins (module_overrides.h).
+// Override values are single values, not grid axes.
+struct RecipeOverride {
+  std::string modules;   // the pattern
+  int line = 0;
+  MergeOptions options;  // the unit's options with the override's parameters set
+  Json parameters;       // {parameter: value} as given
+};
+
 // One computation: a method with one value per parameter, and the lambdas it is written at.
 struct RecipeUnit {
   std::size_t entry = 0;  // index into the recipe's merges
@@ -75,6 +87,7 @@ struct RecipeUnit {
   MergeOptions options;   // lambdas included; weights from the experts where the method takes them
   std::string name;       // folder name under output.dir
   bool lambda_subfolders = false;  // the entry lists several lambdas: NAME/lambda-<value>/
+  std::vector<RecipeOverride> overrides;
   std::vector<std::string> folders() const;  // the output folders, relative to output.dir
 };
 
@@ -114,6 +127,7 @@ struct RecipePoint {
   bool allow_interface_changes = false;
   std::string calibration;  // absolute, or ""
   MergeOptions options;     // resolved, one lambda
+  Json overrides = Json::array();  // [{"modules": PATTERN, parameter: value}], as the entry gave them
   OutputFormat format = OutputFormat::kCheckpoint;
   OutputDtype dtype = OutputDtype::kBase;
   std::optional<std::int64_t> out_rank;
