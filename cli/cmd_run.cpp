@@ -32,6 +32,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
+#include <map>
 
 namespace pwmerge::cli {
 namespace {
@@ -127,6 +128,22 @@ Json overrides_json(const RecipeUnit& unit) {
     list.push_back(std::move(entry));
   }
   return list;
+}
+
+// The method's scalar diagnostics (kept fractions, sign conflicts, ...) averaged over the
+// modules that report them; lists (spectra) and the override index are left to the manifest.
+Json mean_diagnostics(const std::vector<ModuleReport>& modules) {
+  std::map<std::string, std::pair<double, std::size_t>> sums;
+  for (const auto& m : modules)
+    for (const auto& [key, value] : m.diagnostics.items())
+      if (value.is_number() && key != "override") {
+        auto& [sum, n] = sums[key];
+        sum += value.get<double>();
+        ++n;
+      }
+  Json out = Json::object();
+  for (const auto& [key, sum_n] : sums) out[key] = sum_n.first / static_cast<double>(sum_n.second);
+  return out;
 }
 
 // A results file appears complete or not at all (another shard may be gathering the report).
@@ -256,9 +273,10 @@ int run_recipe(const RunArgs& args) {
     options.force = true;  // checked above: the destination is free, or replacing it was asked for
     log_line("merging " + p.unit->name + " (" + method_name(p.unit->options.method) + ", " + std::to_string(bank.size()) + " experts) into " +
              options.out_dir);
+    CompileReport compiled;
     {
       ProgressBar bar(p.unit->name);
-      compile(request, options, [&bar](std::size_t done, std::size_t total) {
+      compiled = compile(request, options, [&bar](std::size_t done, std::size_t total) {
         throw_if_interrupted();
         bar.update(done, total);
       });
@@ -271,6 +289,7 @@ int run_recipe(const RunArgs& args) {
                    {"merge", p.merge->record()},
                    {"format", output_format_name(recipe.output.format)},
                    {"output_bytes", p.output_bytes},
+                   {"diagnostics", mean_diagnostics(compiled.modules)},
                    // CPU is this unit's; peak RSS is the process's so far (the kernel keeps no per-unit peak)
                    {"timings", {{"wall_s", after.wall_s - before.wall_s}, {"cpu_s", after.cpu_s - before.cpu_s}, {"peak_rss_bytes", after.peak_rss_bytes}}}};
     Json points = Json::array();

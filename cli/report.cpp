@@ -109,6 +109,7 @@ Json gather_report_rows(const std::string& dir) {
         row["retention"] = Json(x.at("retention"));
       }
       row["scores"] = p.contains("scores") ? Json(p.at("scores")) : Json::object();
+      row["diagnostics"] = u.contains("diagnostics") ? Json(u.at("diagnostics")) : Json::object();
       rows.push_back(std::move(row));
     }
   }
@@ -117,19 +118,23 @@ Json gather_report_rows(const std::string& dir) {
 
 std::size_t write_report(const std::string& dir) {
   const Json rows = gather_report_rows(dir);
-  std::set<std::string> score_keys;
-  for (const auto& r : rows)
+  std::set<std::string> score_keys, diagnostic_keys;
+  for (const auto& r : rows) {
     for (const auto& [key, value] : r["scores"].items()) score_keys.insert(key);
+    for (const auto& [key, value] : r["diagnostics"].items()) diagnostic_keys.insert(key);
+  }
   const std::vector<std::string> columns = {"unit", "name", "method", "parameters_text", "lambda", "folder", "status", "wall_s", "cpu_s",
                                             "peak_rss_bytes", "output_bytes", "retention_mean", "retention_min", "cosine_mean", "relative_norm"};
   std::string csv;
   for (const auto& c : columns) csv += (csv.empty() ? "" : ",") + std::string(c == "parameters_text" ? "parameters" : c);
   for (const auto& k : score_keys) csv += "," + csv_field("score." + k);
+  for (const auto& k : diagnostic_keys) csv += "," + csv_field("diagnostic." + k);
   csv += "\n";
   for (const auto& r : rows) {
     std::string line;
     for (std::size_t i = 0; i < columns.size(); ++i) line += (i ? "," : "") + csv_value(r.value(columns[i], Json(nullptr)));
     for (const auto& k : score_keys) line += "," + csv_value(r["scores"].value(k, Json(nullptr)));
+    for (const auto& k : diagnostic_keys) line += "," + csv_value(r["diagnostics"].value(k, Json(nullptr)));
     csv += line + "\n";
   }
   write_atomically(fs::path(dir) / "report.json", Json({{"rows", rows}}).dump(2) + "\n");

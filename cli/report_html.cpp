@@ -52,7 +52,7 @@ std::string retention_colour(const Json& v) {
   return buf;
 }
 
-std::string table(const Json& rows, const std::vector<std::string>& score_keys) {
+std::string table(const Json& rows, const std::vector<std::string>& score_keys, const std::vector<std::string>& diagnostic_keys) {
   const std::vector<std::pair<std::string, std::string>> columns = {
       {"unit", "unit"}, {"method", "method"}, {"parameters_text", "parameters"}, {"lambda", "lambda"}, {"status", "status"},
       {"wall_s", "wall s"}, {"cpu_s", "CPU s"}, {"peak_rss_bytes", "peak RSS"}, {"output_bytes", "output bytes"},
@@ -61,6 +61,7 @@ std::string table(const Json& rows, const std::vector<std::string>& score_keys) 
   std::string html = "<table id=\"points\"><thead><tr>";
   for (const auto& [key, title] : columns) html += "<th>" + escape(title) + "</th>";
   for (const auto& k : score_keys) html += "<th>" + escape(k) + "</th>";
+  for (const auto& k : diagnostic_keys) html += "<th>" + escape(k) + " (mean over modules)</th>";
   html += "</tr></thead><tbody>\n";
   for (const auto& r : rows) {
     html += "<tr class=\"point\">";
@@ -70,10 +71,11 @@ std::string table(const Json& rows, const std::vector<std::string>& score_keys) 
       const std::string shown = bytes ? num(v.get<double>() / 1e6, 4) + " MB" : cell(v);
       html += "<td" + std::string(v.is_number() ? " data-value=\"" + num(v.get<double>(), 17) + "\"" : "") + ">" + shown + "</td>";
     }
-    for (const auto& k : score_keys) {
-      const Json v = r["scores"].value(k, Json(nullptr));
-      html += "<td" + std::string(v.is_number() ? " data-value=\"" + num(v.get<double>(), 17) + "\"" : "") + ">" + cell(v) + "</td>";
-    }
+    for (const auto& [group, keys] : {std::pair<const char*, const std::vector<std::string>*>{"scores", &score_keys}, {"diagnostics", &diagnostic_keys}})
+      for (const auto& k : *keys) {
+        const Json v = r[group].value(k, Json(nullptr));
+        html += "<td" + std::string(v.is_number() ? " data-value=\"" + num(v.get<double>(), 17) + "\"" : "") + ">" + cell(v) + "</td>";
+      }
     html += "</tr>\n";
   }
   return html + "</tbody></table>\n";
@@ -182,10 +184,12 @@ std::string bars(const Json& rows, const std::string& key, const std::string& id
 }  // namespace
 
 std::string report_html(const Json& rows) {
-  std::set<std::string> keys;
-  for (const auto& r : rows)
+  std::set<std::string> keys, diagnostics;
+  for (const auto& r : rows) {
     for (const auto& [key, value] : r["scores"].items()) keys.insert(key);
-  const std::vector<std::string> score_keys(keys.begin(), keys.end());
+    for (const auto& [key, value] : r["diagnostics"].items()) diagnostics.insert(key);
+  }
+  const std::vector<std::string> score_keys(keys.begin(), keys.end()), diagnostic_keys(diagnostics.begin(), diagnostics.end());
   std::string html =
       "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>pwmerge report</title>\n<style>\n"
       "body{font-family:sans-serif;margin:24px;color:#222}table{border-collapse:collapse;font-size:13px}"
@@ -196,7 +200,7 @@ std::string report_html(const Json& rows) {
       " outputs. Retention = &lt;dW, dW_t&gt; / ||dW_t||&sup2; per expert, cosine = &lt;dW, dW_t&gt; / (||dW|| ||dW_t||), relative norm = "
       "||dW|| / mean_t ||dW_t||, over the whole model. Peak RSS is the pwmerge process's peak when the unit finished. Click a column to sort.</p>\n"
       "<h2>Outputs</h2>\n" +
-      table(rows, score_keys) + "<h2>Retention per expert</h2>\n" + heatmap(rows) + "<h2>Mean retention against lambda</h2>\n" + curves(rows, "");
+      table(rows, score_keys, diagnostic_keys) + "<h2>Retention per expert</h2>\n" + heatmap(rows) + "<h2>Mean retention against lambda</h2>\n" + curves(rows, "");
   for (const auto& k : score_keys) html += "<h2>" + escape(k) + " against lambda</h2>\n" + curves(rows, k);
   html += "<h2>Wall time per unit</h2>\n" + bars(rows, "wall_s", "time-bars", "s", 1) + "<h2>Peak RSS</h2>\n" +
           bars(rows, "peak_rss_bytes", "memory-bars", "MB", 1e6);

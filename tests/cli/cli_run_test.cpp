@@ -212,13 +212,21 @@ TEST_F(RunRecipe, ProxiesHookAndReport) {
   EXPECT_FALSE(row["wa"]["scores"].contains("label")) << "only numbers join the report";
   EXPECT_EQ(row["wa"]["status"], "ok");
   EXPECT_EQ(row["ties"]["status"], "failed");
+  // The method's diagnostics, averaged over the modules its manifest lists them for.
+  const InputJson ties_manifest = read_json_file(path("out/ties/pwmerge.json"));
+  double kept = 0;
+  for (const auto& m : ties_manifest["modules"]) kept += m["diagnostics"]["kept_fraction_per_expert"].get<double>();
+  kept /= static_cast<double>(ties_manifest["modules"].size());
+  EXPECT_NEAR(row["ties"]["diagnostics"]["kept_fraction_per_expert"].get<double>(), kept, 1e-12);
+  EXPECT_NEAR(kept, 0.2, 0.01);  // ties' default density
+  EXPECT_TRUE(row["wa"]["diagnostics"].empty());
   EXPECT_NE(row["ties"]["problem"].get<std::string>().find("status 4"), std::string::npos);
   const std::string log = read_text(path("out/results/ta_lambda-0.5.hook.log"));
   EXPECT_NE(log.find("evaluating " + path("out/ta/lambda-0.5")), std::string::npos) << log;
   // The report: the CSV has a row per output and the score column; the page a table row per output.
   const std::string csv = read_text(path("out/report.csv"));
   EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), 5);
-  EXPECT_NE(csv.find(",score.files\n"), std::string::npos) << csv;
+  EXPECT_NE(csv.find(",score.files,diagnostic."), std::string::npos) << csv;
   const std::string html = read_text(path("out/report.html"));
   EXPECT_EQ(count_of(html, "<tr class=\"point\">"), 4u);
   for (const char* part : {"id=\"heatmap\"", "class=\"chart curve\"", "id=\"time-bars\"", "id=\"memory-bars\""})
