@@ -14,6 +14,7 @@
 #include "common.h"
 #include "eval_hook.h"
 #include "merge_io.h"
+#include "router_args.h"
 #include "report.h"
 
 #include <pwmerge/compiler.h>
@@ -27,6 +28,7 @@
 #include <pwmerge/static_merge.h>
 #include <pwmerge/proxies.h>
 #include <pwmerge/recipe.h>
+#include <pwmerge/router.h>
 #include <pwmerge/verify.h>
 
 #include <algorithm>
@@ -76,12 +78,47 @@ bool holds_merge(const fs::path& folder, const Json& merge_record) {
 }
 
 struct PlannedUnit {
-  const RecipeUnit* unit;
-  std::size_t index;
+  const RecipeUnit* unit = nullptr;
+  std::size_t index = 0;
   std::unique_ptr<Merge> merge;
   bool complete = false;
   std::uint64_t output_bytes = 0;  // per folder
+  std::optional<RoutingDecision> decision;  // context-guided units
 };
+
+// The context file and the routers of a recipe's context-guided units, each built once.
+class RoutingInputs {
+ public:
+  RoutingInputs(const ExpertBank& bank, const std::string& contexts) : bank_(bank), file_(ContextFile::open(contexts)), path_(contexts) {
+    check_labels(file_, bank.size());
+  }
+  const ContextFile& file() const { return file_; }
+  // The decision for one episode and the Merge of it, with route's provenance.
+  std::pair<RoutingDecision, std::unique_ptr<Merge>> merge(const RecipeRoute& route, const std::string& where, unsigned threads) {
+    std::string error;
+    if (!route.options.is_valid(bank_.size(), &error)) throw_error(ErrorCategory::kConfig, where, error);
+    if (route.episode >= file_.episodes())
+      throw_error(ErrorCategory::kConfig, where, "episode " + std::to_string(route.episode) + ": " + path_ + " holds " + std::to_string(file_.episodes()) + " episodes");
+    const std::string key = route.options.to_json().dump();
+    auto it = routers_.find(key);
+    if (it == routers_.end()) it = routers_.emplace(key, Router::build(bank_, route.options)).first;
+    RoutingDecision decision = route_episodes(it->second, file_, {route.episode}, threads).front();
+    if (!digest_) digest_ = sha256_file(path_);
+    const Json provenance = {{"router", route.options.to_json()},
+                             {"layers", it->second.layer_names()},
+                             {"context", {{"file", path_}, {"sha256", *digest_}, {"episode", route.episode}}}};
+    auto merge = make_routed_merge(bank_, decision, provenance);
+    return {std::move(decision), std::move(merge)};
+  }
+
+ private:
+  const ExpertBank& bank_;
+  ContextFile file_;
+  std::string path_;
+  std::map<std::string, Router> routers_;
+  std::optional<std::string> digest_;
+};
+
 
 // Bytes one output of `merge` takes: a checkpoint is the base in the output dtype; an adapter
 // its factors in f32 (the configs and frozen files aside).
@@ -171,7 +208,7 @@ int rerun_manifest(const RunArgs& args) {
   CompileRequest request = in.request();
   if (calibration) request.other_inputs.push_back(calibration->path());
   request.merge = merge.get();
-  log_line("re-running the recipe point of " + folder.string() + " (" + method_name(unit.options.method) + ", " + std::to_string(in.bank->size()) +
+  log_line("re-running the recipe point of " + folder.string() + " (" + unit.method + ", " + std::to_string(in.bank->size()) +
            " experts) to compare");
   VerifyReport report;
   recompute_output(request, folder.string(), manifest, &report);
@@ -205,17 +242,29 @@ int run_recipe(const RunArgs& args) {
 
   std::optional<CalibrationInput> calibration;
   if (!recipe.calibration.empty()) calibration.emplace(recipe.calibration);
+  std::optional<RoutingInputs> routing;
   std::vector<PlannedUnit> plan;
   for (std::size_t i = 0; i < recipe.units.size(); ++i) {
     if (!in_shard(i, shard, shards)) continue;
     const RecipeUnit& unit = recipe.units[i];
     const std::string where = recipe.source + ":" + std::to_string(unit.line);
-    if (!unit.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, where, error);
-    if (unit.options.method == MergeMethod::kSSR && !calibration)
-      throw_error(ErrorCategory::kConfig, where, "an ssr merge needs calibration data: calibration: FILE at the top of the recipe");
-    for (const auto& o : unit.overrides)
-      if (!o.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, recipe.source + ":" + std::to_string(o.line), error);
-    PlannedUnit p{&unit, i, make_unit_merge(in, unit, recipe.source, calibration ? &*calibration : nullptr, threads)};
+    PlannedUnit& p = plan.emplace_back();
+    p.unit = &unit;
+    p.index = i;
+    if (unit.route) {
+      if (recipe.contexts.empty()) throw_error(ErrorCategory::kConfig, where, "a route entry needs the episodes' contexts: contexts: FILE at the top of the recipe");
+      if (!routing) routing.emplace(bank, recipe.contexts);
+      auto [decision, merge] = routing->merge(*unit.route, where, threads);
+      p.decision = std::move(decision);
+      p.merge = std::move(merge);
+    } else {
+      if (!unit.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, where, error);
+      if (unit.options.method == MergeMethod::kSSR && !calibration)
+        throw_error(ErrorCategory::kConfig, where, "an ssr merge needs calibration data: calibration: FILE at the top of the recipe");
+      for (const auto& o : unit.overrides)
+        if (!o.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, recipe.source + ":" + std::to_string(o.line), error);
+      p.merge = make_unit_merge(in, unit, recipe.source, calibration ? &*calibration : nullptr, threads);
+    }
     p.output_bytes = output_bytes(in, *p.merge, recipe);
     p.complete = true;
     const std::vector<std::string> folders = unit.folders();  // one per lambda
@@ -230,13 +279,12 @@ int run_recipe(const RunArgs& args) {
         throw_error(ErrorCategory::kUsage, destination.string(),
                     "exists and does not hold this merge complete; pass --force to replace it (" + where + ")");
     }
-    plan.push_back(std::move(p));
   }
 
   const std::size_t to_run = static_cast<std::size_t>(std::count_if(plan.begin(), plan.end(), [](const PlannedUnit& p) { return !p.complete; }));
   Json units = Json::array();
   for (const auto& p : plan) {
-    units.push_back({{"unit", p.index}, {"name", p.unit->name}, {"line", p.unit->line}, {"method", method_name(p.unit->options.method)},
+    units.push_back({{"unit", p.index}, {"name", p.unit->name}, {"line", p.unit->line}, {"method", p.unit->method},
                      {"folders", p.unit->folders()}, {"output_bytes", p.output_bytes}, {"complete", p.complete}});
     if (!args.json)
       std::printf("%s unit %zu %-40s %zu output%s of %s%s\n", args.plan ? "plan" : "run ", p.index, p.unit->name.c_str(),
@@ -258,20 +306,23 @@ int run_recipe(const RunArgs& args) {
     const ResourceUse before = clock.use();
     CompileRequest request = in.request();
     if (calibration) request.other_inputs.push_back(calibration->path());
+    if (!recipe.contexts.empty()) request.other_inputs.push_back(recipe.contexts);
     request.other_inputs.push_back(recipe.source);
     request.merge = p.merge.get();
     request.lambdas = p.unit->options.lambdas;
     CompileOptions options = compile_template;
     options.out_dir = (fs::path(recipe.output.dir) / p.unit->name).string();
-    const bool calibrated = method_info(p.unit->options.method).needs_calibration;  // as static, which takes --calib for ssr only
-    request.recipe_point = recipe_point_of(in, p.unit->options, options, calibrated ? recipe.calibration : "", overrides_json(*p.unit));
+    if (!p.unit->route) {  // a routed output records no recipe point: `pwmerge route` re-makes it
+      const bool calibrated = method_info(p.unit->options.method).needs_calibration;  // as static, which takes --calib for ssr only
+      request.recipe_point = recipe_point_of(in, p.unit->options, options, calibrated ? recipe.calibration : "", overrides_json(*p.unit));
+    }
     std::optional<ProxyCollector> proxies;
     if (recipe.evaluate.proxies) {
       proxies.emplace(bank);
       request.observe_update = [&proxies](const BankModule& module, const ModuleUpdate& update) { proxies->add(module, update); };
     }
     options.force = true;  // checked above: the destination is free, or replacing it was asked for
-    log_line("merging " + p.unit->name + " (" + method_name(p.unit->options.method) + ", " + std::to_string(bank.size()) + " experts) into " +
+    log_line("merging " + p.unit->name + " (" + p.unit->method + ", " + std::to_string(bank.size()) + " experts) into " +
              options.out_dir);
     CompileReport compiled;
     {
@@ -285,13 +336,23 @@ int run_recipe(const RunArgs& args) {
     Json result = {{"unit", p.index},
                    {"name", p.unit->name},
                    {"line", p.unit->line},
-                   {"method", method_name(p.unit->options.method)},
+                   {"method", p.unit->method},
                    {"merge", p.merge->record()},
                    {"format", output_format_name(recipe.output.format)},
                    {"output_bytes", p.output_bytes},
                    {"diagnostics", mean_diagnostics(compiled.modules)},
                    // CPU is this unit's; peak RSS is the process's so far (the kernel keeps no per-unit peak)
                    {"timings", {{"wall_s", after.wall_s - before.wall_s}, {"cpu_s", after.cpu_s - before.cpu_s}, {"peak_rss_bytes", after.peak_rss_bytes}}}};
+    if (p.decision) {
+      const std::vector<std::string> names = expert_names(bank);
+      Json route = {{"episode", p.unit->route->episode}, {"k", p.decision->k}, {"top1", names[p.decision->selected.front()]}};
+      Json selected = Json::array();
+      for (const std::size_t e : p.decision->selected) selected.push_back(names[e]);
+      route["selected"] = selected;
+      route["weights"] = p.decision->weights;
+      if (routing->file().labels()) route["label"] = names[static_cast<std::size_t>((*routing->file().labels())[p.unit->route->episode])];
+      result["route"] = std::move(route);
+    }
     Json points = Json::array();
     const std::vector<std::string> folders = p.unit->folders();
     bool unit_ok = true;

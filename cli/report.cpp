@@ -110,6 +110,7 @@ Json gather_report_rows(const std::string& dir) {
       }
       row["scores"] = p.contains("scores") ? Json(p.at("scores")) : Json::object();
       row["diagnostics"] = u.contains("diagnostics") ? Json(u.at("diagnostics")) : Json::object();
+      if (u.contains("route")) row["route"] = Json(u.at("route"));
       rows.push_back(std::move(row));
     }
   }

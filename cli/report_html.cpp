@@ -181,6 +181,49 @@ std::string bars(const Json& rows, const std::string& key, const std::string& id
   return svg + "</svg>\n";
 }
 
+// Context-guided outputs: the confusion matrix of the label against the top-1 expert (episodes
+// whose contexts carry labels) and the histogram of the selected set's size k.
+std::string routing(const Json& rows) {
+  std::vector<const Json*> routed;
+  for (const auto& r : rows)
+    if (r.contains("route")) routed.push_back(&r["route"]);
+  if (routed.empty()) return "";
+  std::set<std::string> names;
+  std::map<std::pair<std::string, std::string>, std::size_t> confusion;
+  std::map<std::size_t, std::size_t> k_histogram;
+  std::size_t labelled = 0, correct = 0;
+  for (const Json* r : routed) {
+    k_histogram[(*r)["k"].get<std::size_t>()] += 1;
+    if (!r->contains("label")) continue;
+    const std::string label = (*r)["label"], top1 = (*r)["top1"];
+    names.insert(label);
+    names.insert(top1);
+    confusion[{label, top1}] += 1;
+    ++labelled;
+    correct += label == top1 ? 1 : 0;
+  }
+  std::string html = "<h2>Routing</h2>\n<p>" + std::to_string(routed.size()) + " context-guided outputs";
+  if (labelled) html += ", top-1 accuracy " + num(static_cast<double>(correct) / static_cast<double>(labelled)) + " over " + std::to_string(labelled) + " labelled episodes";
+  html += ".</p>\n";
+  if (labelled) {
+    html += "<table id=\"confusion\"><thead><tr><th>label \\ top-1</th>";
+    for (const auto& n : names) html += "<th>" + escape(n) + "</th>";
+    html += "</tr></thead><tbody>\n";
+    for (const auto& label : names) {
+      html += "<tr><th>" + escape(label) + "</th>";
+      for (const auto& top1 : names) {
+        const auto it = confusion.find({label, top1});
+        html += "<td>" + std::string(it == confusion.end() ? "" : std::to_string(it->second)) + "</td>";
+      }
+      html += "</tr>\n";
+    }
+    html += "</tbody></table>\n";
+  }
+  Json k_rows = Json::array();
+  for (const auto& [k, n] : k_histogram) k_rows.push_back({{"name", "k = " + std::to_string(k)}, {"count", n}});
+  return html + "<h3>Selected set size k</h3>\n" + bars(k_rows, "count", "k-histogram", "outputs", 1);
+}
+
 }  // namespace
 
 std::string report_html(const Json& rows) {
@@ -202,6 +245,7 @@ std::string report_html(const Json& rows) {
       "<h2>Outputs</h2>\n" +
       table(rows, score_keys, diagnostic_keys) + "<h2>Retention per expert</h2>\n" + heatmap(rows) + "<h2>Mean retention against lambda</h2>\n" + curves(rows, "");
   for (const auto& k : score_keys) html += "<h2>" + escape(k) + " against lambda</h2>\n" + curves(rows, k);
+  html += routing(rows);
   html += "<h2>Wall time per unit</h2>\n" + bars(rows, "wall_s", "time-bars", "s", 1) + "<h2>Peak RSS</h2>\n" +
           bars(rows, "peak_rss_bytes", "memory-bars", "MB", 1e6);
   html +=

@@ -7,6 +7,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <cctype>
 #include <charconv>
 #include <cmath>
 #include <filesystem>
@@ -152,6 +153,76 @@ struct Axis {
   std::vector<ParameterValue> values;
 };
 
+// A folder-name piece of a value: characters outside [A-Za-z0-9._-] (a layers regex) become '_'.
+std::string name_piece(std::string text) {
+  for (auto& c : text)
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-') c = '_';
+  return text;
+}
+
+// Steps `at` through the product of axes of the given sizes, the first slowest; false at the end.
+bool next_point(std::vector<std::size_t>& at, const std::vector<std::size_t>& sizes) {
+  std::size_t i = at.size();
+  while (i > 0 && ++at[i - 1] == sizes[i - 1]) at[--i] = 0;
+  return i > 0;
+}
+
+// A context-guided entry: the router's options and the episode are its axes (select, layers,
+// score, proj, episode, in that order), lambda as for static entries.
+void expand_route_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t index, const MethodInfo& method, Recipe& recipe) {
+  const std::vector<std::string> order = {"select", "layers", "score", "proj", "episode"};
+  std::map<std::string, std::vector<std::string>> axes;  // as text; checked below
+  std::vector<double> lambdas = {1.0};
+  bool lambda_given = false;
+  for (const auto& [key, value] : in.mapping(entry, "merges[]", {"method", "select", "layers", "score", "proj", "episode", "lambda"})) {
+    if (key == "method") continue;
+    if (key == "lambda") {
+      lambdas = in.axis<double>(value, key, [&](const YAML::Node& n) { return in.number(n, key); });
+      lambda_given = true;
+      if (std::set<double>(lambdas.begin(), lambdas.end()).size() != lambdas.size()) in.fail(value, key, "lists a value twice");
+      continue;
+    }
+    axes[key] = in.axis<std::string>(value, key, [&](const YAML::Node& n) {
+      const std::string text = in.text(n, key);
+      if (key == "episode") in.integer(n, key);
+      else if (key == "select" && !Selection::parse(text)) in.fail(n, key, "'" + text + "' is not adaptive, top1, top2 or top=N with N >= 1");
+      else if (key == "score" || key == "proj") {
+        const auto& choices = find_merge_parameter(key)->choices;
+        if (std::find(choices.begin(), choices.end(), text) == choices.end()) in.fail(n, key, "'" + text + "' is not one of " + find_merge_parameter(key)->range_text());
+      }
+      return text;
+    });
+  }
+  if (!axes.count("episode")) in.fail(entry, "episode", "is missing: a route entry merges the decision of one episode (or a list of them)");
+  std::vector<std::string> keys;
+  std::vector<std::size_t> sizes;
+  for (const auto& k : order)
+    if (axes.count(k)) keys.push_back(k), sizes.push_back(axes[k].size());
+  std::vector<std::size_t> at(keys.size(), 0);
+  do {
+    RecipeUnit unit;
+    unit.entry = index;
+    unit.line = entry.Mark().line + 1;
+    unit.method = method.name;
+    unit.options.lambdas = lambdas;
+    RecipeRoute route;
+    unit.name = method.name;
+    for (std::size_t i = 0; i < keys.size(); ++i) {
+      const std::string& v = axes[keys[i]][at[i]];
+      if (keys[i] == "select") route.options.selection = *Selection::parse(v);
+      else if (keys[i] == "layers") route.options.layers = v;
+      else if (keys[i] == "score") route.options.score = v == "raw" ? ScoreKind::kRaw : ScoreKind::kNormalized;
+      else if (keys[i] == "proj") route.options.projection = v == "v" ? ScoreProjection::kValue : v == "kv" ? ScoreProjection::kKeyValue : ScoreProjection::kKey;
+      else route.episode = std::stoull(v);
+      unit.name += "-" + keys[i] + "-" + name_piece(v);
+    }
+    if (lambda_given && lambdas.size() == 1) unit.name += "-lambda-" + number_text(lambdas.front());
+    unit.lambda_subfolders = lambdas.size() > 1;
+    unit.route = route;
+    recipe.units.push_back(std::move(unit));
+  } while (next_point(at, sizes));
+}
+
 // The units of one merge entry: the product of its axes, the first axis slowest.
 void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t index, const std::vector<double>& weights,
                   std::size_t expert_count, Recipe& recipe) {  // expert_count 0: not known yet
@@ -159,10 +230,9 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
   const YAML::Node keys_node = entry["method"];
   if (!keys_node) in.fail(entry, "method", "is missing: every merge entry names its method");
   const std::string method_name_text = in.text(keys_node, "method");
-  const MethodInfo* method = find_merge_method(method_name_text);
+  const MethodInfo* method = find_merge_method(method_name_text == "route" ? "context-guided" : method_name_text);
   if (!method) in.fail(keys_node, "method", "'" + method_name_text + "' is not a merge method (`pwmerge methods` lists them)");
-  if (method->command != "static")
-    in.fail(keys_node, "method", "'" + method->name + "' is run by `pwmerge " + method->command + "`, which recipes do not run yet");
+  if (method->command == "route") return expand_route_entry(in, entry, index, *method, recipe);
   std::set<std::string> allowed = {"method", "overrides"};
   for (const auto& p : method->parameters)
     if (p != "weights") allowed.insert(p);
@@ -228,18 +298,20 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
   const bool weighted = std::any_of(weights.begin(), weights.end(), [](double w) { return w != 1.0; });
   if (weighted && !takes_weights) in.fail(keys_node, "method", method->name + " takes no expert weights, but the experts list weights other than 1");
 
-  std::vector<std::size_t> at(axes.size(), 0);
+  std::vector<std::size_t> at(axes.size(), 0), sizes;
+  for (const auto& a : axes) sizes.push_back(a.values.size());
   while (true) {
     RecipeUnit unit;
     unit.entry = index;
     unit.line = entry.Mark().line + 1;
+    unit.method = method->name;
     unit.options.method = *method->method;
     unit.options.lambdas = lambdas;
     if (takes_weights && weighted) unit.options.weights = weights;
     unit.name = method->name;
     for (std::size_t i = 0; i < axes.size(); ++i) {
       apply(unit.options, *axes[i].parameter, axes[i].values[at[i]]);
-      unit.name += "-" + kebab(axes[i].parameter->name) + "-" + value_text(*axes[i].parameter, axes[i].values[at[i]]);
+      unit.name += "-" + kebab(axes[i].parameter->name) + "-" + name_piece(value_text(*axes[i].parameter, axes[i].values[at[i]]));
     }
     if (lambda_given && lambdas.size() == 1) unit.name += "-lambda-" + number_text(lambdas.front());
     unit.lambda_subfolders = lambdas.size() > 1;
@@ -258,9 +330,7 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
       unit.overrides.push_back(std::move(o));
     }
     recipe.units.push_back(std::move(unit));
-    std::size_t i = axes.size();
-    while (i > 0 && ++at[i - 1] == axes[i - 1].values.size()) at[--i] = 0;
-    if (i == 0) break;
+    if (!next_point(at, sizes)) break;
   }
 }
 
@@ -271,7 +341,7 @@ Recipe parse_document(const RecipeReader& in, const YAML::Node& root, bool point
   recipe.source = path;
   std::optional<YAML::Node> merges, experts, output;
   for (const auto& [key, value] : in.mapping(root, "", {"base", "experts", "experts_dir", "interface", "allow_interface_changes", "calibration",
-                                                        "output", "merges", "evaluate"})) {
+                                                        "output", "merges", "evaluate", "contexts"})) {
     if (key == "evaluate") {
       for (const auto& [k, v] : in.mapping(value, key, {"proxies", "command", "timeout_s"})) {
         if (k == "proxies") recipe.evaluate.proxies = in.boolean(v, k);
@@ -292,6 +362,7 @@ Recipe parse_document(const RecipeReader& in, const YAML::Node& root, bool point
       recipe.interface = spec == "auto" || spec == "none" || spec == "gr00t-n1.5" ? spec : in.path(value, key);
     } else if (key == "allow_interface_changes") recipe.allow_interface_changes = in.boolean(value, key);
     else if (key == "calibration") recipe.calibration = in.path(value, key);
+    else if (key == "contexts") recipe.contexts = in.path(value, key);
     else if (key == "experts") experts = value;
     else if (key == "output") output = value;
     else merges = value;

@@ -284,6 +284,43 @@ TEST_F(RunRecipe, OverridesMergeTheirModulesWithTheirOwnParameters) {
             std::string::npos);
 }
 
+TEST_F(RunRecipe, RouteEntriesMergeAnEpisodesDecisionAsRouteDoes) {
+  TempDir routed_bank;
+  const std::string rb = routed_bank / "bank";
+  ASSERT_EQ(run_cli("synth --profile gr00t-n1.5-tiny --experts 3 --seed 6 --contexts 6 --out " + rb), 0);
+  const std::string file = path("route.yaml");
+  write_file(file, "base: " + rb + "/base\nexperts_dir: " + rb + "/experts\ncontexts: " + rb + "/contexts.safetensors\noutput: {dir: out}\n"
+                   "merges:\n  - {method: route, select: [adaptive, top2], episode: [1, 4]}\n");
+  std::string err;
+  ASSERT_EQ(run_cli("run " + file, nullptr, &err), 0) << err;
+  EXPECT_EQ(units_in("out"), (std::set<std::string>{"context-guided-select-adaptive-episode-1", "context-guided-select-adaptive-episode-4",
+                                                    "context-guided-select-top2-episode-1", "context-guided-select-top2-episode-4"}));
+  // The same bytes as `pwmerge route --episode` written to the same folder.
+  fs::rename(path("out"), path("recipe-out"));
+  fs::create_directories(path("out"));
+  const std::string unit = "context-guided-select-top2-episode-4";
+  ASSERT_EQ(run_cli("route --select top2 --episode 4 --context " + rb + "/contexts.safetensors --base " + rb + "/base --experts-dir " + rb +
+                        "/experts --out " + path("out/" + unit)),
+            0);
+  expect_same_tree(path("recipe-out/" + unit), path("out/" + unit));
+  // Its results and the report: the decision, its label, the confusion matrix and the k histogram.
+  const InputJson result = read_json_file(path("recipe-out/results/" + unit + ".json"));
+  EXPECT_EQ(result["route"]["k"], 2);
+  EXPECT_EQ(result["route"]["selected"].size(), 2u);
+  EXPECT_TRUE(result["route"].contains("label")) << "synth's contexts carry labels";
+  const std::string html = read_text(path("recipe-out/report.html"));
+  EXPECT_NE(html.find("id=\"confusion\""), std::string::npos);
+  EXPECT_NE(html.find("id=\"k-histogram\""), std::string::npos);
+  // Refusals: no episode, no contexts, an episode the file does not hold.
+  fs::remove_all(path("out"));
+  write_file(file, "experts_dir: " + rb + "/experts\ncontexts: " + rb + "/contexts.safetensors\noutput: {dir: out, format: adapter}\nmerges:\n  - {method: route}\n");
+  EXPECT_NE(refusal("run " + file).find("key 'episode': is missing"), std::string::npos);
+  write_file(file, "experts_dir: " + rb + "/experts\noutput: {dir: out, format: adapter}\nmerges:\n  - {method: route, episode: 0}\n");
+  EXPECT_NE(refusal("run " + file).find("contexts: FILE"), std::string::npos);
+  write_file(file, "experts_dir: " + rb + "/experts\ncontexts: " + rb + "/contexts.safetensors\noutput: {dir: out, format: adapter}\nmerges:\n  - {method: route, episode: 6}\n");
+  EXPECT_NE(refusal("run --plan " + file).find("episode 6: "), std::string::npos);
+}
+
 TEST_F(RunRecipe, PlanChecksEverythingAndWritesNothing) {
   std::string out, err;
   const std::string good = recipe("  - {method: ties, density: [0.1, 0.2]}\n");
@@ -319,7 +356,7 @@ TEST_F(RunRecipe, ParseRefusalsNameTheLineAndTheKey) {
       {"  - {method: ties, density: yes}\n", "key 'density': must be a finite number, got 'yes'"},
       {"  - {method: ties, gamma: 0.1}\n", "key 'gamma': is not a recipe key here"},
       {"  - {method: tiez}\n", "key 'method': 'tiez' is not a merge method"},
-      {"  - {method: context-guided}\n", "recipes do not run yet"},
+      {"  - {method: context-guided, k: 2}\n", "key 'k': is not a recipe key here"},
       {"  - {method: ties, sign_method: votes}\n", "key 'sign_method': 'votes' is not one of"},
       {"  - {method: tsv, space: knots}\n", "tsv does not run in space knots"},
       {"  - {method: ta, space: weight}\n", "key 'space': is not a recipe key here"},

@@ -8,6 +8,7 @@
 //   interface: auto                      # auto | none | gr00t-n1.5 | a profile file
 //   allow_interface_changes: false
 //   calibration: bank/calib.safetensors  # ssr entries
+//   contexts: bank/contexts.safetensors  # context-guided entries: {method: route, select: adaptive, episode: [0, 1]}
 //   output: {dir: merged, format: checkpoint, dtype: base, out_rank: 8, threads: 0}
 //   evaluate: {proxies: true, command: "python eval.py --checkpoint {output} --result {result}"}
 //   merges:
@@ -19,7 +20,8 @@
 //     - {method: tsv, lambda: 0.3}
 //
 // Every static method of the registry (methods.h) and every parameter it takes may appear in a
-// merge entry, under its library name (`common_fraction`, `sign_method`). Relative paths are
+// merge entry, under its library name (`common_fraction`, `sign_method`); so may the
+// context-guided merge (`route`) with select, layers, score, proj and the episode (required). Relative paths are
 // relative to the recipe's folder.
 //
 // Grid. A list-valued parameter is an axis; an entry expands to the Cartesian product of its
@@ -39,14 +41,15 @@
 // Contract
 //  * parse_recipe() refuses, as kConfig naming "FILE:LINE" and the key: YAML that does not
 //    parse, an unknown or repeated key, a wrong type, a parameter the method does not take, a
-//    value out of its range (the registry's message), an empty list, a method not run by
-//    `pwmerge static`. Values are parsed exactly (no locale, no YAML 1.1 "yes").
+//    value out of its range (the registry's message), an empty list, a route entry without an
+//    episode. Values are parsed exactly (no locale, no YAML 1.1 "yes").
 //  * Nothing is opened but the recipe itself: whether inputs exist and agree is the runner's
 //    --plan (cli/cmd_run.cpp), which needs the bank.
 #pragma once
 
 #include <pwmerge/manifest.h>
 #include <pwmerge/operators.h>
+#include <pwmerge/router.h>
 
 #include <cstdint>
 #include <optional>
@@ -80,10 +83,19 @@ struct RecipeOverride {
   Json parameters;       // {parameter: value} as given
 };
 
+// A context-guided unit (`method: context-guided`, alias `route`): the router's options and
+// the episode of the recipe's `contexts` file whose decision is merged.
+struct RecipeRoute {
+  RouterOptions options;
+  std::uint64_t episode = 0;
+};
+
 // One computation: a method with one value per parameter, and the lambdas it is written at.
 struct RecipeUnit {
   std::size_t entry = 0;  // index into the recipe's merges
   int line = 0;           // of the entry
+  std::string method;     // the registry's name
+  std::optional<RecipeRoute> route;  // set for context-guided units; `options` then holds only the lambdas
   MergeOptions options;   // lambdas included; weights from the experts where the method takes them
   std::string name;       // folder name under output.dir
   bool lambda_subfolders = false;  // the entry lists several lambdas: NAME/lambda-<value>/
@@ -111,6 +123,7 @@ struct Recipe {
   std::string interface = "auto";
   bool allow_interface_changes = false;
   std::string calibration;  // absolute, or ""
+  std::string contexts;     // absolute, or "": context-guided units
   RecipeOutput output;
   RecipeEvaluate evaluate;
   std::vector<RecipeUnit> units;  // the expanded grid, in unit order
