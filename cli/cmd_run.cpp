@@ -243,6 +243,15 @@ int run_recipe(const RunArgs& args) {
   std::optional<CalibrationInput> calibration;
   if (!recipe.calibration.empty()) calibration.emplace(recipe.calibration);
   std::optional<RoutingInputs> routing;
+  // Raw calibration inputs also give the proxies each expert's output error on its own inputs.
+  std::optional<CalibrationFile> raw_inputs;
+  if (recipe.evaluate.proxies && !recipe.calibration.empty()) {
+    raw_inputs.emplace(CalibrationFile::open(recipe.calibration, calibration_schema(bank)));
+    if (raw_inputs->kind() != CalibrationKind::kRaw) {
+      log_line(recipe.calibration + " holds reduced statistics: the output-error proxy needs raw inputs and is left out");
+      raw_inputs.reset();
+    }
+  }
   std::vector<PlannedUnit> plan;
   for (std::size_t i = 0; i < recipe.units.size(); ++i) {
     if (!in_shard(i, shard, shards)) continue;
@@ -318,7 +327,7 @@ int run_recipe(const RunArgs& args) {
     }
     std::optional<ProxyCollector> proxies;
     if (recipe.evaluate.proxies) {
-      proxies.emplace(bank);
+      proxies.emplace(bank, raw_inputs ? &*raw_inputs : nullptr);
       request.observe_update = [&proxies](const BankModule& module, const ModuleUpdate& update) { proxies->add(module, update); };
     }
     options.force = true;  // checked above: the destination is free, or replacing it was asked for

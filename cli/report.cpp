@@ -105,6 +105,10 @@ Json gather_report_rows(const std::string& dir) {
         row["retention_min"] = min;
         row["cosine_mean"] = mean_min(Json(x.at("cosine"))).first;
         row["relative_norm"] = Json(x.at("relative_norm"));
+        if (x.contains("output_error")) {
+          row["output_error_mean"] = mean_min(Json(x.at("output_error"))).first;
+          row["output_error"] = Json(x.at("output_error"));
+        }
         row["experts"] = Json(x.at("experts"));
         row["retention"] = Json(x.at("retention"));
       }
@@ -125,7 +129,8 @@ std::size_t write_report(const std::string& dir) {
     for (const auto& [key, value] : r["diagnostics"].items()) diagnostic_keys.insert(key);
   }
   const std::vector<std::string> columns = {"unit", "name", "method", "parameters_text", "lambda", "folder", "status", "wall_s", "cpu_s",
-                                            "peak_rss_bytes", "output_bytes", "retention_mean", "retention_min", "cosine_mean", "relative_norm"};
+                                            "peak_rss_bytes", "output_bytes", "retention_mean", "retention_min", "cosine_mean", "relative_norm",
+                                            "output_error_mean"};
   std::string csv;
   for (const auto& c : columns) csv += (csv.empty() ? "" : ",") + std::string(c == "parameters_text" ? "parameters" : c);
   for (const auto& k : score_keys) csv += "," + csv_field("score." + k);

@@ -57,7 +57,7 @@ std::string table(const Json& rows, const std::vector<std::string>& score_keys, 
       {"unit", "unit"}, {"method", "method"}, {"parameters_text", "parameters"}, {"lambda", "lambda"}, {"status", "status"},
       {"wall_s", "wall s"}, {"cpu_s", "CPU s"}, {"peak_rss_bytes", "peak RSS"}, {"output_bytes", "output bytes"},
       {"retention_mean", "retention (mean)"}, {"retention_min", "retention (min)"}, {"cosine_mean", "cosine (mean)"},
-      {"relative_norm", "relative norm"}};
+      {"relative_norm", "relative norm"}, {"output_error_mean", "output error (mean)"}};
   std::string html = "<table id=\"points\"><thead><tr>";
   for (const auto& [key, title] : columns) html += "<th>" + escape(title) + "</th>";
   for (const auto& k : score_keys) html += "<th>" + escape(k) + "</th>";

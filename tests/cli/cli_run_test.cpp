@@ -204,6 +204,9 @@ TEST_F(RunRecipe, ProxiesHookAndReport) {
     EXPECT_NEAR(row["wa"]["retention"][t].get<double>(), ta1 / 3, 1e-9);
     EXPECT_NEAR(row["ta/lambda-0.5"]["retention"][t].get<double>(), ta1 / 2, 1e-9);
   }
+  // The recipe's raw calibration inputs give each expert's output error on its own inputs.
+  ASSERT_EQ(row["wa"]["output_error"].size(), 3u);
+  for (const auto& e : row["wa"]["output_error"]) EXPECT_GT(e.get<double>(), 0.0);
   // Hook scores: the number of files the adapter output holds (config, weights, manifest, metadata).
   const auto files = regular_files_below(path("out/wa"));
   std::size_t top_level = 0;

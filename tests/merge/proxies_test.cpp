@@ -4,6 +4,7 @@
 
 #include <pwmerge/operators.h>
 #include <pwmerge/proxies.h>
+#include <pwmerge/ssr.h>
 #include <pwmerge/static_merge.h>
 
 #include <gtest/gtest.h>
@@ -72,6 +73,38 @@ TEST_F(Proxies, KnownMergesGiveTheirKnownValues) {
   EXPECT_NEAR(wa2["relative_norm"].get<double>(), 2 * wa["relative_norm"].get<double>(), 1e-9);
   // Per module and aggregated agree for a one-module bank.
   EXPECT_EQ(ta["modules"][0]["retention"], ta["retention"]);
+}
+
+// The output error on raw calibration inputs against (lambda dW - dW_t) X_t^T formed densely;
+// expert e2 has no inputs, so its error is null.
+TEST_F(Proxies, OutputErrorOnEachExpertsOwnInputs) {
+  const ExpertBank bank = one_module_bank(dir_.path(), 3);
+  const BankModule& m = bank.modules().front();
+  const Eigen::MatrixXd x0 = random_matrix(40, 14, 21), x1 = random_matrix(7, 14, 22);
+  const std::string raw = dir_ / "calib.safetensors";
+  write_safetensors(raw, {matrix_tensor("calib.blk.q.e0", x0), matrix_tensor("calib.blk.q.e1", x1)});
+  const CalibrationFile file = CalibrationFile::open(raw, calibration_schema(bank));
+  MergeOptions o;
+  o.method = MergeMethod::kTIES;
+  const ModuleUpdate merged = make_static_merge(bank, o, nullptr)->update(m);
+  ProxyCollector c(bank, &file);
+  c.add(m, merged);
+  const double lambda = 0.7;
+  const Json j = c.to_json(lambda);
+  const Eigen::MatrixXd dw = merged.low_rank.b * merged.low_rank.a;
+  const Eigen::MatrixXd xs[2] = {x0.cast<float>().cast<double>(), x1.cast<float>().cast<double>()};  // stored as F32
+  for (std::size_t t = 0; t < 2; ++t) {
+    const ExpertFactors f = bank.load(m, m.entries[t]);
+    const Eigen::MatrixXd dwt = f.b * f.a;
+    const double expected = ((lambda * dw - dwt) * xs[t].transpose()).norm() / (dwt * xs[t].transpose()).norm();
+    EXPECT_NEAR(j["output_error"][t].get<double>(), expected, 1e-9 * expected) << t;
+    EXPECT_EQ(j["modules"][0]["output_error"][t], j["output_error"][t]);
+  }
+  EXPECT_TRUE(j["output_error"][2].is_null());
+  // Without inputs there is no output error at all.
+  ProxyCollector without(bank);
+  without.add(m, merged);
+  EXPECT_FALSE(without.to_json(lambda).contains("output_error"));
 }
 
 TEST_F(Proxies, IdenticalAndOrthogonalExperts) {
