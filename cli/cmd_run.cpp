@@ -29,6 +29,7 @@
 #include <pwmerge/proxies.h>
 #include <pwmerge/recipe.h>
 #include <pwmerge/router.h>
+#include <pwmerge/ssr.h>
 #include <pwmerge/verify.h>
 
 #include <algorithm>
@@ -120,13 +121,15 @@ class RoutingInputs {
 };
 
 
-// Bytes one output of `merge` takes: a checkpoint is the base in the output dtype; an adapter
-// its factors in f32 (the configs and frozen files aside).
-std::uint64_t output_bytes(const BankInputs& in, const Merge& merge, const Recipe& recipe) {
+// Bytes one output of a unit takes, near enough to plan disk space: a checkpoint is the base's
+// tensors at the base's dtypes (--dtype aside); an adapter its factors in f32 (the configs and
+// frozen files aside).
+// `merge` null: an ssr unit under --plan, whose rank is the modules' total rank.
+std::uint64_t output_bytes(const BankInputs& in, const Merge* merge, const Recipe& recipe) {
   std::uint64_t total = 0;
   if (recipe.output.format == OutputFormat::kAdapter) {
     for (const auto& m : in.bank->modules()) {
-      auto rank = static_cast<std::uint64_t>(merge.rank(m));
+      auto rank = merge ? static_cast<std::uint64_t>(merge->rank(m)) : m.total_rank();
       if (recipe.output.out_rank) rank = std::min<std::uint64_t>(rank, static_cast<std::uint64_t>(*recipe.output.out_rank));
       total += rank * (m.rows + m.cols) * 4;
     }
@@ -272,14 +275,19 @@ int run_recipe(const RunArgs& args) {
         throw_error(ErrorCategory::kConfig, where, "an ssr merge needs calibration data: calibration: FILE at the top of the recipe");
       for (const auto& o : unit.overrides)
         if (!o.options.is_valid(bank.size(), &error)) throw_error(ErrorCategory::kConfig, recipe.source + ":" + std::to_string(o.line), error);
-      p.merge = make_unit_merge(in, unit, recipe.source, calibration ? &*calibration : nullptr, threads);
+      // --plan reduces no raw calibration inputs: their header and digest stand for the merge.
+      if (!args.plan || unit.options.method != MergeMethod::kSSR)
+        p.merge = make_unit_merge(in, unit, recipe.source, calibration ? &*calibration : nullptr, threads);
+      else
+        calibration->check(bank);
     }
-    p.output_bytes = output_bytes(in, *p.merge, recipe);
+    p.output_bytes = output_bytes(in, p.merge.get(), recipe);
     p.complete = true;
+    const Json merge_record = p.merge ? p.merge->record() : ssr_merge_record(bank, unit.options, calibration->record());
     const std::vector<std::string> folders = unit.folders();  // one per lambda
     for (std::size_t k = 0; k < folders.size(); ++k) {
       const fs::path destination = fs::path(recipe.output.dir) / folders[k];
-      Json record = p.merge->record();
+      Json record = merge_record;
       record["lambda"] = unit.options.lambdas[k];
       const bool done = holds_merge(destination, record);
       p.complete = p.complete && done;

@@ -89,8 +89,15 @@ const SsrStatistics& CalibrationInput::statistics(const ExpertBank& bank, unsign
   return *stats_;
 }
 
+void CalibrationInput::check(const ExpertBank& bank) {
+  if (!sha256_.empty()) return;
+  kind_ = CalibrationFile::open(path_, calibration_schema(bank)).kind();
+  if (kind_ == CalibrationKind::kStats) statistics(bank, 1);
+  sha256_ = sha256_file(path_);
+}
+
 Json CalibrationInput::record() const {
-  PWM_ASSERT(stats_.has_value());
+  PWM_ASSERT(!sha256_.empty());
   return {{"file", std::filesystem::path(path_).filename().string()}, {"kind", calibration_kind_name(kind_)}, {"sha256", sha256_}};
 }
 

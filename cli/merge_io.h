@@ -55,7 +55,10 @@ class CalibrationInput {
   explicit CalibrationInput(std::string path) : path_(std::move(path)) {}
   const std::string& path() const { return path_; }
   const SsrStatistics& statistics(const ExpertBank& bank, unsigned threads);
-  Json record() const;  // the manifest's "calibration": file name, kind, sha256
+  // What --plan checks without reducing raw inputs: the header against the bank (names,
+  // widths) and, for a statistics file, its binding to the bank (loading it is cheap).
+  void check(const ExpertBank& bank);
+  Json record() const;  // the manifest's "calibration": file name, kind, sha256 (after check or statistics)
 
  private:
   std::string path_;

@@ -87,11 +87,7 @@ class SsrMerge final : public Merge {
 
   ModuleUpdate update(const BankModule& module) const override;
   std::uint64_t rank(const BankModule& module) const override { return module.total_rank(); }
-  Json record() const override {
-    Json r = static_merge_record(bank_, options_);
-    r["calibration"] = calibration_;
-    return r;
-  }
+  Json record() const override { return ssr_merge_record(bank_, options_, calibration_); }
 
  private:
   const ExpertBank& bank_;
@@ -127,6 +123,12 @@ ModuleUpdate SsrMerge::update(const BankModule& module) const {
 }
 
 }  // namespace
+
+Json ssr_merge_record(const ExpertBank& bank, const MergeOptions& options, const Json& calibration) {
+  Json r = static_merge_record(bank, options.resolved());
+  r["calibration"] = calibration;
+  return r;
+}
 
 std::unique_ptr<Merge> make_ssr_merge(const ExpertBank& bank, const SsrStatistics& stats, const MergeOptions& options, Json calibration) {
   std::string error;

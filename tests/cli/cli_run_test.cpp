@@ -341,6 +341,11 @@ TEST_F(RunRecipe, PlanChecksEverythingAndWritesNothing) {
   EXPECT_NE(occupied.find("does not hold this merge complete"), std::string::npos) << occupied;
   EXPECT_TRUE(fs::is_empty(path("out/ties-density-0.1")));
   fs::remove_all(path("out"));
+  // --plan does not reduce raw calibration inputs, yet knows an ssr unit already written.
+  const std::string with_ssr = recipe("  - {method: ssr}\n  - {method: wa}\n", "{dir: planned, format: adapter}");
+  ASSERT_EQ(run_cli("run " + with_ssr), 0);
+  ASSERT_EQ(run_cli("run --plan " + with_ssr, &out, &err), 0) << err;
+  EXPECT_EQ(count_of(out, "(complete: skipped)"), 2u) << out;
   // An ssr entry without calibration data; a parameter the bank size rules out.
   write_file(path("nocalib.yaml"), "base: " + bank() + "/base\nexperts_dir: " + bank() + "/experts\noutput: {dir: out}\nmerges:\n  - {method: ssr}\n");
   EXPECT_NE(refusal("run --plan " + path("nocalib.yaml")).find("needs calibration data"), std::string::npos);

@@ -93,6 +93,10 @@ SsrStatistics load_calibration(const ExpertBank& bank, const std::string& path, 
 // fsynced, renamed into place. Refuses an existing `path` unless `force` (kUsage).
 void write_ssr_statistics(const SsrStatistics& stats, const std::string& path, bool force);
 
+// The manifest record of an ssr merge of `options` with `calibration` ({file, kind, sha256}):
+// what make_ssr_merge(...)->record() gives, known before the statistics are loaded.
+Json ssr_merge_record(const ExpertBank& bank, const MergeOptions& options, const Json& calibration);
+
 // R = Q_bar G_bar^-1 (R x R); kNumeric naming `module` when G_bar is not positive definite.
 Eigen::MatrixXd ssr_router(const SsrModuleStats& stats, double ridge, const std::string& module);
 
