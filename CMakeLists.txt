@@ -65,13 +65,6 @@ endif()
 target_compile_definitions(pwmerge_flags INTERFACE EIGEN_USE_BLAS)
 target_link_libraries(pwmerge_flags INTERFACE pwmerge_warnings PWMERGE::OpenBLAS)
 
-execute_process(COMMAND git -C ${PROJECT_SOURCE_DIR} rev-parse --short=12 HEAD
-                OUTPUT_VARIABLE PWMERGE_GIT_COMMIT OUTPUT_STRIP_TRAILING_WHITESPACE
-                ERROR_QUIET RESULT_VARIABLE _git_rc)
-if(NOT _git_rc EQUAL 0)
-  set(PWMERGE_GIT_COMMIT "unknown")
-endif()
-
 add_subdirectory(formats)
 add_subdirectory(libmerge)
 add_subdirectory(recipe)

@@ -1,5 +1,11 @@
 # libmerge: the algorithm layer (bank, Core Space, operators, interface) and the compiler.
-configure_file(include/pwmerge/version.h.in ${CMAKE_CURRENT_BINARY_DIR}/generated/pwmerge/version.h @ONLY)
+# version.h carries the commit at build time (cmake/WriteVersionHeader.cmake), checked on every build.
+set(PWMERGE_VERSION_HEADER ${CMAKE_CURRENT_BINARY_DIR}/generated/pwmerge/version.h)
+set(_version_args -DSOURCE_DIR=${PROJECT_SOURCE_DIR} -DINPUT=${CMAKE_CURRENT_SOURCE_DIR}/include/pwmerge/version.h.in
+    -DOUTPUT=${PWMERGE_VERSION_HEADER} -DPROJECT_VERSION=${PROJECT_VERSION} -P ${PROJECT_SOURCE_DIR}/cmake/WriteVersionHeader.cmake)
+execute_process(COMMAND ${CMAKE_COMMAND} ${_version_args})  # present before the first build
+add_custom_target(pwmerge_version_header COMMAND ${CMAKE_COMMAND} ${_version_args} BYPRODUCTS ${PWMERGE_VERSION_HEADER}
+                  COMMENT "Checking the commit recorded in version.h")
 
 add_library(pwmerge_merge
   src/bank.cpp
@@ -39,6 +45,7 @@ add_library(pwmerge_merge
   src/ssr.cpp
   src/ssr_calibration.cpp)
 add_library(pwmerge::merge ALIAS pwmerge_merge)
+add_dependencies(pwmerge_merge pwmerge_version_header)
 target_include_directories(pwmerge_merge PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
