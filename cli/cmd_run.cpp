@@ -189,9 +189,7 @@ Json mean_diagnostics(const std::vector<ModuleReport>& modules) {
 // A results file appears complete or not at all (another shard may be gathering the report).
 void write_result_file(const std::string& path, const Json& result) {
   fs::create_directories(fs::path(path).parent_path());
-  const std::string staged = staging_path_for(path);
-  write_text_file(staged, result.dump(2) + "\n");
-  rename_into_place(staged, path, true);
+  replace_text_file(path, result.dump(2) + "\n");
 }
 
 int rerun_manifest(const RunArgs& args) {

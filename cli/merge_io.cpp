@@ -116,7 +116,7 @@ std::function<Json(const std::string&, double)> recipe_point_of(const BankInputs
   if (in.base) point.base = absolute(in.base->folder());
   for (const auto& e : in.bank->experts()) point.experts.emplace_back(e.name(), absolute(e.folder()));
   const std::string& spec = in.interface_spec;
-  point.interface = spec == "auto" || spec == "none" || spec == "gr00t-n1.5" ? spec : absolute(spec);
+  point.interface = is_builtin_profile_spec(spec) ? spec : absolute(spec);
   point.allow_interface_changes = in.interface_checks_disabled;
   if (!calibration.empty()) point.calibration = absolute(calibration);
   point.options = options.resolved();

@@ -58,12 +58,6 @@ std::string csv_value(const Json& v) {
   return v.dump();
 }
 
-void write_atomically(const fs::path& path, const std::string& text) {
-  const std::string staged = staging_path_for(path.string());
-  write_text_file(staged, text);
-  rename_into_place(staged, path.string(), true);
-}
-
 }  // namespace
 
 Json gather_report_rows(const std::string& dir) {
@@ -143,9 +137,9 @@ std::size_t write_report(const std::string& dir) {
     for (const auto& k : diagnostic_keys) line += "," + csv_value(r["diagnostics"].value(k, Json(nullptr)));
     csv += line + "\n";
   }
-  write_atomically(fs::path(dir) / "report.json", Json({{"rows", rows}}).dump(2) + "\n");
-  write_atomically(fs::path(dir) / "report.csv", csv);
-  write_atomically(fs::path(dir) / "report.html", report_html(rows));
+  replace_text_file((fs::path(dir) / "report.json").string(), Json({{"rows", rows}}).dump(2) + "\n");
+  replace_text_file((fs::path(dir) / "report.csv").string(), csv);
+  replace_text_file((fs::path(dir) / "report.html").string(), report_html(rows));
   return rows.size();
 }
 

@@ -304,4 +304,10 @@ void StagedDirectory::commit() {
   fsync_path(parent.empty() ? "." : parent.string(), true);
 }
 
+void replace_text_file(const std::string& path, std::string_view text) {
+  const std::string staged = staging_path_for(path);
+  write_text_file(staged, text);
+  rename_into_place(staged, path, true);
+}
+
 }  // namespace pwmerge

@@ -78,6 +78,8 @@ InterfaceProfile parse_profile(const InputJson& document, const std::string& sou
   return p;
 }
 
+bool is_builtin_profile_spec(std::string_view spec) { return spec == "auto" || spec == "none" || spec == "gr00t-n1.5"; }
+
 InterfaceProfile resolve_profile(const std::string& spec, const std::string* base_folder,
                                  const std::vector<const PeftAdapter*>& experts) {
   if (spec == "none") return {};

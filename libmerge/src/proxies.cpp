@@ -60,8 +60,15 @@ ModuleProxies module_proxies(const ExpertBank& bank, const BankModule& module, c
   } else if (low.rank() > 0) {
     p.merged_sq = ((low.b.transpose() * low.b).cwiseProduct(low.a * low.a.transpose())).sum();
   }
+  // Each adapting expert's factors, read once; an expert that does not adapt the module has
+  // dW_t = 0 there (empty factors).
+  std::vector<ExpertFactors> factors(bank.size());
+  for (auto& f : factors) {
+    f.b = Eigen::MatrixXd::Zero(static_cast<Eigen::Index>(module.rows), 0);
+    f.a = Eigen::MatrixXd::Zero(0, static_cast<Eigen::Index>(module.cols));
+  }
   for (const auto& entry : module.entries) {
-    const ExpertFactors f = bank.load(module, entry);
+    const ExpertFactors& f = factors[entry.expert] = bank.load(module, entry);
     p.expert_sq[entry.expert] = ((f.b.transpose() * f.b).cwiseProduct(f.a * f.a.transpose())).sum();
     if (merged.is_dense()) p.inner[entry.expert] = ((f.b.transpose() * merged.dense).cwiseProduct(f.a)).sum();
     else if (low.rank() > 0) p.inner[entry.expert] = ((low.b.transpose() * f.b).cwiseProduct(low.a * f.a.transpose())).sum();
@@ -70,15 +77,8 @@ ModuleProxies module_proxies(const ExpertBank& bank, const BankModule& module, c
   p.out_merged_sq.assign(bank.size(), 0.0);
   p.out_inner.assign(bank.size(), 0.0);
   p.out_expert_sq.assign(bank.size(), 0.0);
-  for (const auto& tensor : raw->raw()) {
-    if (tensor.module != module.module) continue;
-    ExpertFactors f;  // an expert that does not adapt the module: dW_t = 0 there
-    f.b = Eigen::MatrixXd::Zero(static_cast<Eigen::Index>(module.rows), 0);
-    f.a = Eigen::MatrixXd::Zero(0, static_cast<Eigen::Index>(module.cols));
-    for (const auto& entry : module.entries)
-      if (entry.expert == tensor.expert) f = bank.load(module, entry);
-    add_output_sums(*raw, tensor, merged, f, p);
-  }
+  for (const auto& tensor : raw->raw())
+    if (tensor.module == module.module) add_output_sums(*raw, tensor, merged, factors[tensor.expert], p);
   return p;
 }
 

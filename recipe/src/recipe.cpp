@@ -124,12 +124,6 @@ std::string value_text(const ParameterInfo& p, const ParameterValue& v) {
   return number_text(v.number);
 }
 
-std::string kebab(std::string name) {
-  for (auto& c : name)
-    if (c == '_') c = '-';
-  return name;
-}
-
 // One value of parameter `p` of `method`, checked against the registry's range and choices.
 ParameterValue read_value(const RecipeReader& in, const MethodInfo& method, const ParameterInfo& p, const YAML::Node& n) {
   const std::string& key = p.name;
@@ -311,7 +305,7 @@ void expand_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t i
     unit.name = method->name;
     for (std::size_t i = 0; i < axes.size(); ++i) {
       apply(unit.options, *axes[i].parameter, axes[i].values[at[i]]);
-      unit.name += "-" + kebab(axes[i].parameter->name) + "-" + name_piece(value_text(*axes[i].parameter, axes[i].values[at[i]]));
+      unit.name += "-" + axes[i].parameter->flag().substr(2) + "-" + name_piece(value_text(*axes[i].parameter, axes[i].values[at[i]]));
     }
     if (lambda_given && lambdas.size() == 1) unit.name += "-lambda-" + number_text(lambdas.front());
     unit.lambda_subfolders = lambdas.size() > 1;
@@ -359,7 +353,7 @@ Recipe parse_document(const RecipeReader& in, const YAML::Node& root, bool point
     else if (key == "experts_dir") recipe.experts_dir = in.path(value, key);
     else if (key == "interface") {
       const std::string spec = in.text(value, key);
-      recipe.interface = spec == "auto" || spec == "none" || spec == "gr00t-n1.5" ? spec : in.path(value, key);
+      recipe.interface = is_builtin_profile_spec(spec) ? spec : in.path(value, key);
     } else if (key == "allow_interface_changes") recipe.allow_interface_changes = in.boolean(value, key);
     else if (key == "calibration") recipe.calibration = in.path(value, key);
     else if (key == "contexts") recipe.contexts = in.path(value, key);
@@ -480,8 +474,7 @@ Json RecipePoint::to_json(const std::string& folder) const {
     list.push_back(std::move(e));
   }
   j["experts"] = list;
-  const bool builtin = interface == "auto" || interface == "none" || interface == "gr00t-n1.5";
-  j["interface"] = builtin ? interface : relative_to(interface, folder);
+  j["interface"] = is_builtin_profile_spec(interface) ? interface : relative_to(interface, folder);
   if (allow_interface_changes) j["allow_interface_changes"] = true;
   if (!calibration.empty()) j["calibration"] = relative_to(calibration, folder);
   j["output"] = {{"format", output_format_name(format)}, {"dtype", output_dtype_name(dtype)}};

@@ -2,7 +2,8 @@
 // recipe run with no network at all (a new network namespace), runs its script and must log no
 // console error; the DOM it ends with has one table row per output and every chart. Skipped,
 // saying why, where chromium or an unprivileged network namespace (unshare -n / -rn) is missing:
-// scripts/install-deps.sh does not install the browser (a 100 MB download on every CI run).
+// scripts/install-deps.sh does not install the browser (apt-get install chromium fetched 122 MB
+// and used 414 MB of disk here, on every CI run).
 #include "util/test_util.h"
 
 #include <pwmerge/formats/json.h>

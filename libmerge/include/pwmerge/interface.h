@@ -54,6 +54,9 @@ struct InterfaceProfile {
 
 bool glob_match(std::string_view pattern, std::string_view text);
 
+// auto, none or gr00t-n1.5: a spec resolve_profile() knows by name (anything else is a file).
+bool is_builtin_profile_spec(std::string_view spec);
+
 InterfaceProfile builtin_gr00t_n15_profile();
 InterfaceProfile parse_profile(const InputJson& document, const std::string& source);
 // `spec` is auto | none | gr00t-n1.5 | FILE.

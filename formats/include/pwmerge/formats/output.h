@@ -60,6 +60,9 @@ class OutputFile {
 void write_text_file(const std::string& path, std::string_view text);
 // Writes `text` as a complete file and returns its SHA-256.
 std::string write_text_file_hashed(const std::string& path, std::string_view text);
+// Writes `text` to a hidden sibling, fsyncs it and renames it onto `path` (replacing it): readers
+// see the old file or the new one, never a part.
+void replace_text_file(const std::string& path, std::string_view text);
 // Copies a whole file byte for byte (copy_file_range, so a reflink or in-kernel copy where the
 // filesystem supports it), then fsyncs the copy.
 void copy_file_verbatim(const std::string& source, const std::string& destination);
