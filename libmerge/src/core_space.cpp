@@ -59,7 +59,12 @@ CoreSpace build_core_space(const std::vector<ExpertFactors>& experts) {
   // thin SVD of the wide stack cheap.
   space.v_a = orthonormal_column_basis(a_stack_t);
   space.cores.reserve(experts.size());
-  for (const auto& e : experts) space.cores.push_back((space.u_b.transpose() * e.b) * (e.a * space.v_a));
+  space.factors.reserve(experts.size());
+  for (const auto& e : experts) {
+    LowRankUpdate f{space.u_b.transpose() * e.b, e.a * space.v_a};
+    space.cores.push_back(f.b * f.a);
+    space.factors.push_back(std::move(f));
+  }
   return space;
 }
 

@@ -2,6 +2,9 @@
 
 #include <pwmerge/consensus.h>
 #include <pwmerge/error.h>
+#include <pwmerge/low_rank.h>
+
+#include "magnitude_order.h"
 
 #include <algorithm>
 #include <cmath>
@@ -21,10 +24,14 @@ Eigen::MatrixXd sum_of(const std::vector<Eigen::MatrixXd>& tensors) {
   return sum;
 }
 
-// Value at row-major flat index `i` of a column-major Eigen matrix.
-double at_flat(const Eigen::MatrixXd& m, Eigen::Index i) { return m(i / m.cols(), i % m.cols()); }
-
 double energy(const Eigen::VectorXd& s, Eigen::Index count) { return s.head(count).squaredNorm(); }
+
+// Whether the leading `needed` triplets of a matrix can come from its factors: beyond their rank
+// the singular value is 0 and the dense SVD's vectors there are an arbitrary basis, which the
+// merge would then depend on; those matrices keep the dense route.
+bool factors_serve(const LowRankUpdate* factors, Eigen::Index needed) {
+  return factors && has_factored_svd(*factors) && factors->rank() >= needed;
+}
 
 }  // namespace
 
@@ -37,21 +44,52 @@ long long round_half_even(double value) {
   return f % 2 == 0 ? f : f + 1;
 }
 
+namespace {
+
+// The sign convention of every SVD here: each left singular vector's largest-magnitude entry
+// positive (lowest index on ties), its right singular vector flipped with it.
+void orient(ThinSvd& svd) {
+  for (Eigen::Index j = 0; j < svd.u.cols(); ++j) {
+    Eigen::Index best = 0;
+    for (Eigen::Index i = 1; i < svd.u.rows(); ++i)
+      if (std::abs(svd.u(i, j)) > std::abs(svd.u(best, j))) best = i;
+    if (svd.u(best, j) < 0) {
+      svd.u.col(j) = -svd.u.col(j);
+      svd.v.col(j) = -svd.v.col(j);
+    }
+  }
+}
+
+// x = Q R with Q thin (rows x cols, orthonormal columns); rows >= cols.
+std::pair<Eigen::MatrixXd, Eigen::MatrixXd> thin_qr(const Eigen::MatrixXd& x) {
+  const Eigen::HouseholderQR<Eigen::MatrixXd> qr(x);
+  const Eigen::Index k = x.cols();
+  return {qr.householderQ() * Eigen::MatrixXd::Identity(x.rows(), k), qr.matrixQR().topRows(k).triangularView<Eigen::Upper>()};
+}
+
+}  // namespace
+
 ThinSvd thin_svd(const Eigen::MatrixXd& x) {
-  ThinSvd out;
   // Divide and conquer (Jacobi below 16 columns, inside Eigen): 5x faster than Jacobi at
   // 144 x 144 and just as deterministic.
   Eigen::BDCSVD<Eigen::MatrixXd> svd(x, Eigen::ComputeThinU | Eigen::ComputeThinV);
-  out = {svd.matrixU(), svd.singularValues(), svd.matrixV()};
-  for (Eigen::Index j = 0; j < out.u.cols(); ++j) {
-    Eigen::Index best = 0;
-    for (Eigen::Index i = 1; i < out.u.rows(); ++i)
-      if (std::abs(out.u(i, j)) > std::abs(out.u(best, j))) best = i;
-    if (out.u(best, j) < 0) {
-      out.u.col(j) = -out.u.col(j);
-      out.v.col(j) = -out.v.col(j);
-    }
-  }
+  ThinSvd out{svd.matrixU(), svd.singularValues(), svd.matrixV()};
+  orient(out);
+  return out;
+}
+
+bool has_factored_svd(const LowRankUpdate& f) { return f.rank() >= 1 && f.rank() <= std::min(f.b.rows(), f.a.cols()); }
+
+ThinSvd factored_svd(const LowRankUpdate& f) {
+  PWM_ASSERT(has_factored_svd(f));
+  // B = Qb Rb and A^T = Qa Ra give B A = Qb (Rb Ra^T) Qa^T: the SVD of the k x k middle,
+  // W S Z^T, makes (Qb W) S (Qa Z)^T the SVD of B A, with the singular vectors of its nonzero
+  // singular values the same subspaces a dense SVD finds.
+  const auto [qb, rb] = thin_qr(f.b);
+  const auto [qa, ra] = thin_qr(f.a.transpose());
+  Eigen::BDCSVD<Eigen::MatrixXd> middle(rb * ra.transpose(), Eigen::ComputeThinU | Eigen::ComputeThinV);
+  ThinSvd out{qb * middle.matrixU(), middle.singularValues(), qa * middle.matrixV()};
+  orient(out);
   return out;
 }
 
@@ -91,35 +129,27 @@ Eigen::MatrixXd magnitude_trim(const Eigen::MatrixXd& t, double density) {
 }
 
 Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& t, Eigen::Index skip, Eigen::Index keep) {
-  const Eigen::Index rows = t.rows(), cols = t.cols(), numel = rows * cols;
-  PWM_ASSERT(skip >= 0 && keep >= 0 && skip + keep <= numel);
-  // A strict total order (magnitude descending, then flat index ascending) makes the selection
-  // unique, so nth_element picks exactly the same entries everywhere, in linear time.
-  std::vector<Eigen::Index> order(static_cast<std::size_t>(numel));
-  std::iota(order.begin(), order.end(), Eigen::Index{0});
-  auto before = [&t](Eigen::Index a, Eigen::Index b) {
-    const double ma = std::abs(at_flat(t, a)), mb = std::abs(at_flat(t, b));
-    return ma != mb ? ma > mb : a < b;
-  };
-  if (skip > 0 && skip < numel) std::nth_element(order.begin(), order.begin() + skip, order.end(), before);
-  if (skip + keep < numel) std::nth_element(order.begin() + skip, order.begin() + skip + keep, order.end(), before);
-  Eigen::MatrixXd kept = Eigen::MatrixXd::Zero(rows, cols);
-  for (Eigen::Index k = skip; k < skip + keep; ++k) {
-    const Eigen::Index i = order[static_cast<std::size_t>(k)];
-    kept(i / cols, i % cols) = at_flat(t, i);
-  }
-  return kept;
+  PWM_ASSERT(skip >= 0 && keep >= 0 && skip + keep <= t.size());
+  return detail::MagnitudeBand(t, skip, skip + keep).select(t);
 }
 
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats) {
   check_same_shape(tensors);
-  std::vector<Eigen::MatrixXd> trimmed;
-  for (const auto& t : tensors) trimmed.push_back(magnitude_trim(t, density));
+  PWM_ASSERT(density > 0 && density <= 1);
+  const Eigen::Index numel = tensors.front().size(), keep = magnitude_keep_count(density, numel);
+  // Each trim is found once and kept as its two boundaries; the consensus votes with the
+  // trimmed matrices and then agrees with them again, so only one is held at a time.
+  std::vector<detail::MagnitudeBand> bands;
+  ConsensusMerge consensus(tensors.front().rows(), tensors.front().cols(),
+                           sign == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount, Divisor::kCount);
+  for (const auto& t : tensors) {
+    bands.emplace_back(t, 0, keep);
+    consensus.vote(bands.back().select(t), 1.0);
+  }
+  for (std::size_t i = 0; i < tensors.size(); ++i) consensus.agree(bands[i].select(tensors[i]), 1.0);
   ConsensusCounts counts;
-  Eigen::MatrixXd merged = consensus_merge(trimmed, std::vector<double>(tensors.size(), 1.0),
-                                           sign == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount,
-                                           Divisor::kCount, &counts);
-  if (stats) *stats = TiesStats::from_counts(magnitude_keep_count(density, merged.size()), merged.size(), counts.touched, counts.conflicts, counts.nonzero);
+  Eigen::MatrixXd merged = consensus.result(&counts);
+  if (stats) *stats = TiesStats::from_counts(keep, numel, counts.touched, counts.conflicts, counts.nonzero);
   return merged;
 }
 
@@ -147,7 +177,8 @@ Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, Spectru
   return mean * svd.u * svd.v.transpose();
 }
 
-Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats) {
+Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats,
+                              const std::vector<LowRankUpdate>* factors) {
   check_same_shape(tensors);
   PWM_ASSERT(common_fraction > 0 && common_fraction <= 1);
   const auto k_experts = static_cast<Eigen::Index>(tensors.size());
@@ -163,8 +194,14 @@ Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, doubl
   Eigen::Index at = 0;
   if (per_expert > 0) {
     const Eigen::MatrixXd u_c = sum.u.leftCols(common);
-    for (const auto& t : tensors) {
-      const ThinSvd residual = thin_svd(t - u_c * (u_c.transpose() * t));
+    for (std::size_t i = 0; i < tensors.size(); ++i) {
+      const Eigen::MatrixXd& t = tensors[i];
+      // (I - U_c U_c^T) B A = ((I - U_c U_c^T) B) A: the residual keeps the core's factored form.
+      LowRankUpdate residual_factors;
+      if (factors) residual_factors = {(*factors)[i].b - u_c * (u_c.transpose() * (*factors)[i].b), (*factors)[i].a};
+      const ThinSvd residual = factors_serve(factors ? &residual_factors : nullptr, per_expert)
+                                   ? factored_svd(residual_factors)
+                                   : thin_svd(t - u_c * (u_c.transpose() * t));
       u_all.middleCols(at, per_expert) = residual.u.leftCols(per_expert);
       v_all.middleCols(at, per_expert) = residual.v.leftCols(per_expert);
       s_all.segment(at, per_expert) = residual.s.head(per_expert);
@@ -189,7 +226,7 @@ Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, doubl
   return mean * polar_factor(u_all) * polar_factor(v_all).transpose();
 }
 
-Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats) {
+Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats, const std::vector<LowRankUpdate>* factors) {
   check_same_shape(tensors);
   const auto k_experts = static_cast<Eigen::Index>(tensors.size());
   const Eigen::Index m = tensors.front().rows(), n = tensors.front().cols(), q = std::min(m, n);
@@ -198,7 +235,9 @@ Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumS
   Eigen::VectorXd s_cat = Eigen::VectorXd::Zero(q);
   if (stats) stats->energy_fraction_per_expert.clear();
   for (Eigen::Index t = 0; t < k_experts; ++t) {
-    const ThinSvd svd = thin_svd(tensors[static_cast<std::size_t>(t)]);
+    const auto i = static_cast<std::size_t>(t);
+    const LowRankUpdate* f = factors ? &(*factors)[i] : nullptr;
+    const ThinSvd svd = factors_serve(f, per_expert) ? factored_svd(*f) : thin_svd(tensors[i]);
     u_cat.middleCols(t * per_expert, per_expert) = svd.u.leftCols(per_expert);
     v_cat.middleCols(t * per_expert, per_expert) = svd.v.leftCols(per_expert);
     s_cat.segment(t * per_expert, per_expert) = svd.s.head(per_expert);
@@ -231,11 +270,11 @@ Eigen::MatrixXd iso_c_operator(const OperatorInput& in, const MergeOptions&, Jso
 }
 Eigen::MatrixXd iso_cts_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
   SpectrumStats stats;
-  return with_spectrum(iso_cts_merge(in.tensors, *o.common_fraction, &stats), stats, diagnostics);
+  return with_spectrum(iso_cts_merge(in.tensors, *o.common_fraction, &stats, in.factors), stats, diagnostics);
 }
 Eigen::MatrixXd tsv_operator(const OperatorInput& in, const MergeOptions&, Json* diagnostics) {
   SpectrumStats stats;
-  return with_spectrum(tsv_merge(in.tensors, &stats), stats, diagnostics);
+  return with_spectrum(tsv_merge(in.tensors, &stats, in.factors), stats, diagnostics);
 }
 
 }  // namespace pwmerge

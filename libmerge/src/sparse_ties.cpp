@@ -1,12 +1,12 @@
 #include "sparse_ties.h"
 
+#include "magnitude_order.h"
 #include "sparse_matrix.h"
 
 #include <pwmerge/error.h>
 
 #include <algorithm>
 #include <cmath>
-#include <numeric>
 
 namespace pwmerge {
 
@@ -17,26 +17,16 @@ Eigen::MatrixXd sparse_ties_merge(const std::vector<ExpertFactors>& experts, dou
   const Eigen::Index rows = experts.front().b.rows(), cols = experts.front().a.cols(), numel = rows * cols;
   const auto keep = static_cast<Eigen::Index>(std::floor(density * static_cast<double>(numel)));
   std::vector<SparseMatrix> trimmed;
-  std::vector<Eigen::Index> order(static_cast<std::size_t>(numel));
   for (const auto& e : experts) {
     const Eigen::MatrixXd dense = e.b * e.a;
-    // Same strict order as ties_merge: magnitude descending, then row-major flat index.
-    auto flat = [&](Eigen::Index i) { return dense(i / cols, i % cols); };
-    std::iota(order.begin(), order.end(), Eigen::Index{0});
-    auto before = [&](Eigen::Index a, Eigen::Index b) {
-      const double ma = std::abs(flat(a)), mb = std::abs(flat(b));
-      return ma != mb ? ma > mb : a < b;
-    };
-    if (keep < numel) std::nth_element(order.begin(), order.begin() + keep, order.end(), before);
+    const detail::MagnitudeBand band(dense, 0, keep);  // the same strict order as ties_merge
     std::vector<SparseMatrix::Entry> entries;
     entries.reserve(static_cast<std::size_t>(keep));
-    for (Eigen::Index k = 0; k < keep; ++k) {
-      const Eigen::Index i = order[static_cast<std::size_t>(k)];
-      if (flat(i) != 0) entries.push_back({i / cols, i % cols, flat(i)});
-    }
+    for (Eigen::Index j = 0; j < cols; ++j)
+      for (Eigen::Index i = 0; i < rows; ++i)
+        if (const double v = dense(i, j); v != 0 && band.contains(i, j, std::abs(v))) entries.push_back({i, j, v});
     trimmed.push_back(SparseMatrix::from_entries(rows, cols, entries));
   }
-  order = {};
   // Election over the union pattern: the sum of the kept values (mass) or of their signs.
   auto ballot = [&](std::size_t t) { return sign == SignMethod::kMass ? trimmed[t].plus_zero() : trimmed[t].signs(); };
   SparseMatrix votes = ballot(0);

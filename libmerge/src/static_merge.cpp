@@ -18,10 +18,10 @@ namespace {
 // adapt a module; `weights` and `experts` are those experts' coefficients and bank indices.
 Eigen::MatrixXd apply_method(const MergeOptions& resolved, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights,
                              const std::vector<std::size_t>& experts, std::string_view module, Json* diagnostics,
-                             const Eigen::MatrixXd* base_weight = nullptr) {
+                             const Eigen::MatrixXd* base_weight = nullptr, const std::vector<LowRankUpdate>* factors = nullptr) {
   const MethodInfo& info = method_info(resolved.method);
   PWM_ASSERT(info.apply != nullptr);
-  return info.apply(OperatorInput{tensors, weights, experts, module, *resolved.space, base_weight}, resolved, diagnostics);
+  return info.apply(OperatorInput{tensors, weights, experts, module, *resolved.space, base_weight, factors}, resolved, diagnostics);
 }
 
 class StaticMerge final : public Merge {
@@ -65,7 +65,8 @@ ModuleUpdate StaticMerge::update(const BankModule& module) const {
   }
   if (options_.space == MergeSpace::kCore) {
     const CoreSpace space = build_core_space(factors);
-    out.low_rank = space.reconstruct_factors(apply_method(options_, space.cores, weights, experts, module.module, &out.diagnostics));
+    out.low_rank = space.reconstruct_factors(
+        apply_method(options_, space.cores, weights, experts, module.module, &out.diagnostics, nullptr, &space.factors));
     return out;
   }
   if (options_.space == MergeSpace::kKnots) {

@@ -16,7 +16,7 @@
 //    of largest magnitude is positive (lowest index on ties). With it, basis-dependent merges
 //    such as TIES are reproducible bit for bit: single-threaded, no data-dependent parallelism.
 //  * Cores are formed from the factors, never from a dense dW:
-//    M_t = (U_B^T B_t)(A_t V_A).
+//    M_t = (U_B^T B_t)(A_t V_A), and both factors are kept beside the core.
 #pragma once
 
 #include <pwmerge/bank.h>
@@ -32,6 +32,9 @@ struct CoreSpace {
   Eigen::MatrixXd u_b;                 // m x p, orthonormal columns
   Eigen::MatrixXd v_a;                 // n x q, orthonormal columns
   std::vector<Eigen::MatrixXd> cores;  // one p x q matrix per expert, in input order
+  // The same cores as factors, cores[t] = factors[t].b * factors[t].a with b = U_B^T B_t
+  // (p x r_t) and a = A_t V_A (r_t x q): the rank-r_t structure SVD-based operators exploit.
+  std::vector<LowRankUpdate> factors;
 
   // dW = U_B M V_A^T as a dense m x n matrix.
   Eigen::MatrixXd reconstruct_dense(const Eigen::MatrixXd& merged_core) const;

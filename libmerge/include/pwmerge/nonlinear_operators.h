@@ -25,6 +25,7 @@
 #pragma once
 
 #include <pwmerge/formats/json.h>
+#include <pwmerge/low_rank.h>
 #include <pwmerge/operators.h>
 
 #include <Eigen/Dense>
@@ -64,8 +65,12 @@ Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& tensor, Eigen::Index skip,
 
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats);
 Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
-Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats);
-Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
+// With `factors` (tensors[t] = factors[t].b * factors[t].a, as OperatorInput::factors), the
+// SVD of each matrix (TSV) or of its residual (ISO-CTS) is taken from its factors when the
+// triplets kept per matrix do not exceed its rank (factored_svd); otherwise densely.
+Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats,
+                              const std::vector<LowRankUpdate>* factors = nullptr);
+Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats, const std::vector<LowRankUpdate>* factors = nullptr);
 
 // The registry's operators (operators.h MatrixOperator) for the four methods above.
 Eigen::MatrixXd ties_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
@@ -86,5 +91,13 @@ struct ThinSvd {
 // Deterministic thin SVD in double (divide and conquer, single-threaded);
 // each left singular vector's largest-magnitude entry made positive (v flipped with it).
 ThinSvd thin_svd(const Eigen::MatrixXd& x);
+// The thin SVD of a matrix given as factors, B A (B: m x k, A: k x n, k <= min(m, n)): its k
+// leading triplets (the rest have singular value 0) from two thin QRs and the SVD of a k x k
+// matrix, O((m + n) k^2) instead of the dense SVD's O(m n min(m, n)); same sign convention.
+// The singular values agree with thin_svd(B * A)'s to rounding, and so do the singular vectors
+// of distinct nonzero singular values; for repeated or zero ones any orthonormal basis of the
+// subspace is an SVD, and the two routes may pick different ones.
+bool has_factored_svd(const LowRankUpdate& factors);  // k in [1, min(m, n)]
+ThinSvd factored_svd(const LowRankUpdate& factors);
 
 }  // namespace pwmerge

@@ -39,6 +39,8 @@
 
 namespace pwmerge {
 
+struct LowRankUpdate;
+
 enum class MergeMethod {
   kWA, kTA, kTIES, kISOC, kISOCTS, kTSV, kSSR, kMagnitudePrune,
   kDare, kDareTies, kBreadcrumbs, kBreadcrumbsTies, kDella, kDellaTies, kCart, kModelStock, kNuSlerp, kSlerp,
@@ -118,6 +120,10 @@ struct OperatorInput {
   // The module's base weight W0 (m x n, as stored), for methods whose registry entry says
   // needs_base (slerp); null otherwise.
   const Eigen::MatrixXd* base_weight = nullptr;
+  // In Core Space, each core as its factors: tensors[t] = (*factors)[t].b * (*factors)[t].a,
+  // (U_B^T B_t)(A_t V_A), of rank at most r_t. Operators that take SVDs of single cores use them
+  // (factored_svd); null in the other spaces.
+  const std::vector<LowRankUpdate>* factors = nullptr;
 };
 // A nonlinear method's operator: the merged matrix before lambda, its diagnostics in `diagnostics`
 // (a JSON object, filled when not null). `options` are resolved and valid; a module the operator
