@@ -10,6 +10,7 @@ add_custom_target(pwmerge_version_header COMMAND ${CMAKE_COMMAND} ${_version_arg
 add_library(pwmerge_merge
   src/bank.cpp
   src/core_space.cpp
+  src/tall_basis.cpp
   src/knots_space.cpp
   src/operators.cpp
   src/methods.cpp

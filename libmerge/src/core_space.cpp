@@ -3,6 +3,10 @@
 #include <pwmerge/error.h>
 #include <pwmerge/nonlinear_operators.h>
 
+#include "tall_basis.h"
+
+#include <optional>
+
 namespace pwmerge {
 
 void apply_sign_convention(Eigen::MatrixXd& basis) {
@@ -21,16 +25,12 @@ void apply_sign_convention(Eigen::MatrixXd& basis) {
 }
 
 Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack) {
-  const Eigen::Index m = stack.rows(), r = stack.cols();
   Eigen::MatrixXd basis;
-  if (m > r) {
-    // stack = Q R, SVD(R) = U S V^T  =>  left singular vectors of stack are Q U. The thin Q is
-    // formed once (blocked Householder), then one m x r x r product.
-    Eigen::HouseholderQR<Eigen::MatrixXd> qr(stack);
-    const Eigen::MatrixXd rfac = qr.matrixQR().topRows(r).triangularView<Eigen::Upper>();
-    Eigen::BDCSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
-    const Eigen::MatrixXd thin_q = qr.householderQ() * Eigen::MatrixXd::Identity(m, r);
-    basis = thin_q * svd.matrixU();
+  if (stack.rows() > stack.cols()) {
+    // stack = Q R, SVD(R) = W S Z^T  =>  the left singular vectors of the stack are Q W; the
+    // level-3 route when the stack is well conditioned, else Householder (tall_basis.h).
+    std::optional<Eigen::MatrixXd> fast = detail::cholesky_qr2_basis(stack);
+    basis = fast ? std::move(*fast) : detail::householder_basis(stack);
   } else {
     Eigen::BDCSVD<Eigen::MatrixXd> svd(stack, Eigen::ComputeThinU);
     basis = svd.matrixU();  // m x m, p = min(m, R) = m

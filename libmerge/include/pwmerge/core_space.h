@@ -9,9 +9,12 @@
 // M_t and the result dW = U_B M V_A^T is exact for every linear merge.
 //
 // Contract
-//  * All arithmetic is in double precision. The thin SVDs run as a Householder QR of the tall
-//    stack followed by an SVD of the small triangular factor (the SVD of B is Q times the
-//    SVD of R), which is the cheap and accurate route for R << m, n.
+//  * All arithmetic is in double precision. The thin SVDs run as a thin QR of the tall stack
+//    followed by an SVD of the small triangular factor (the SVD of B is Q times the SVD of R),
+//    the cheap and accurate route for R < m, n. The QR is Cholesky QR twice (level-3 BLAS) when
+//    the stack's condition number is at most 1e6, where it is orthonormal to rounding, and
+//    Householder QR otherwise (rank-deficient stacks, such as identical experts, included).
+//    The two agree to rounding, not bit for bit; which one ran depends only on the stack.
 //  * Sign convention: each basis vector (column of U_B and of V_A) is flipped so that its entry
 //    of largest magnitude is positive (lowest index on ties). With it, basis-dependent merges
 //    such as TIES are reproducible bit for bit: single-threaded, no data-dependent parallelism.

@@ -1,0 +1,44 @@
+#include "tall_basis.h"
+
+#include <pwmerge/error.h>
+
+namespace pwmerge::detail {
+
+Eigen::MatrixXd householder_basis(const Eigen::MatrixXd& stack) {
+  const Eigen::Index m = stack.rows(), r = stack.cols();
+  PWM_ASSERT(m > r);
+  Eigen::HouseholderQR<Eigen::MatrixXd> qr(stack);
+  const Eigen::MatrixXd rfac = qr.matrixQR().topRows(r).triangularView<Eigen::Upper>();
+  Eigen::BDCSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
+  const Eigen::MatrixXd thin_q = qr.householderQ() * Eigen::MatrixXd::Identity(m, r);
+  return thin_q * svd.matrixU();
+}
+
+namespace {
+
+// x <- x U^-1 with G = x^T x = U^T U; false when G is not numerically positive definite.
+bool cholesky_qr_step(Eigen::MatrixXd& x, Eigen::MatrixXd& u) {
+  Eigen::MatrixXd gram = Eigen::MatrixXd::Zero(x.cols(), x.cols());
+  gram.selfadjointView<Eigen::Upper>().rankUpdate(x.transpose());
+  const Eigen::LLT<Eigen::MatrixXd, Eigen::Upper> llt(gram);
+  if (llt.info() != Eigen::Success) return false;
+  u = llt.matrixU();
+  if (!(u.diagonal().minCoeff() > 0)) return false;
+  u.triangularView<Eigen::Upper>().solveInPlace<Eigen::OnTheRight>(x);
+  return true;
+}
+
+}  // namespace
+
+std::optional<Eigen::MatrixXd> cholesky_qr2_basis(const Eigen::MatrixXd& stack) {
+  PWM_ASSERT(stack.rows() > stack.cols());
+  Eigen::MatrixXd q = stack, u1, u2;
+  if (!cholesky_qr_step(q, u1) || !cholesky_qr_step(q, u2)) return std::nullopt;
+  const Eigen::MatrixXd rfac = u2.triangularView<Eigen::Upper>() * u1.triangularView<Eigen::Upper>().toDenseMatrix();
+  Eigen::BDCSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
+  const Eigen::VectorXd& s = svd.singularValues();
+  if (!(s(s.size() - 1) * kCholeskyQr2MaxCondition >= s(0))) return std::nullopt;
+  return q * svd.matrixU();
+}
+
+}  // namespace pwmerge::detail
