@@ -15,6 +15,7 @@
 #include "gemm.h"
 #include "interface_proof.h"
 #include "lookahead.h"
+#include "memory_budget.h"
 #include "model_card.h"
 #include "output_plan.h"
 #include "thread_pool.h"
@@ -205,6 +206,8 @@ class Compilation {
 
   ModuleResult fold_all_unchecked(const BankModule& module, Dtype dtype) const {
     throw_if_cancelled();
+    const auto hold = budget_.hold(request_.merge->working_set_bytes(module));
+    throw_if_cancelled();
     const ModuleUpdate update = request_.merge->update(module);
     if (request_.observe_update) request_.observe_update(module, update);
     const std::size_t numel = module.rows * module.cols;
@@ -223,6 +226,8 @@ class Compilation {
   }
 
   ModuleResult factors_all_unchecked(const BankModule& module) const {
+    throw_if_cancelled();
+    const auto hold = budget_.hold(request_.merge->working_set_bytes(module));
     throw_if_cancelled();
     const ModuleUpdate merged = request_.merge->update(module);
     TruncationReport truncation;
@@ -509,6 +514,7 @@ class Compilation {
   detail::ModulesByTensor by_tensor_;
   std::vector<Variant> variants_;
   std::size_t window_ = 1;
+  mutable detail::MemoryBudget budget_{options_.memory_budget};
   std::size_t done_modules_ = 0;
   std::optional<std::vector<FrozenDigest>> base_frozen_digests_;
   std::vector<FrozenFileChoice> frozen_files_;

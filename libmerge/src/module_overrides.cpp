@@ -30,6 +30,10 @@ class OverriddenMerge final : public Merge {
     r["overrides"] = std::move(list);
     return r;
   }
+  std::uint64_t working_set_bytes(const BankModule& module) const override {
+    const int k = override_of(module);
+    return k < 0 ? default_->working_set_bytes(module) : overrides_[static_cast<std::size_t>(k)].merge->working_set_bytes(module);
+  }
   bool dense_updates() const override {
     bool dense = default_->dense_updates();
     for (const auto& o : overrides_) dense = dense || o.merge->dense_updates();

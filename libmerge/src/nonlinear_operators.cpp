@@ -5,10 +5,10 @@
 #include <pwmerge/low_rank.h>
 
 #include "magnitude_order.h"
+#include "tall_basis.h"
 
 #include <algorithm>
 #include <cmath>
-#include <numeric>
 
 namespace pwmerge {
 namespace {
@@ -60,13 +60,6 @@ void orient(ThinSvd& svd) {
   }
 }
 
-// x = Q R with Q thin (rows x cols, orthonormal columns); rows >= cols.
-std::pair<Eigen::MatrixXd, Eigen::MatrixXd> thin_qr(const Eigen::MatrixXd& x) {
-  const Eigen::HouseholderQR<Eigen::MatrixXd> qr(x);
-  const Eigen::Index k = x.cols();
-  return {qr.householderQ() * Eigen::MatrixXd::Identity(x.rows(), k), qr.matrixQR().topRows(k).triangularView<Eigen::Upper>()};
-}
-
 }  // namespace
 
 ThinSvd thin_svd(const Eigen::MatrixXd& x) {
@@ -85,10 +78,10 @@ ThinSvd factored_svd(const LowRankUpdate& f) {
   // B = Qb Rb and A^T = Qa Ra give B A = Qb (Rb Ra^T) Qa^T: the SVD of the k x k middle,
   // W S Z^T, makes (Qb W) S (Qa Z)^T the SVD of B A, with the singular vectors of its nonzero
   // singular values the same subspaces a dense SVD finds.
-  const auto [qb, rb] = thin_qr(f.b);
-  const auto [qa, ra] = thin_qr(f.a.transpose());
-  Eigen::BDCSVD<Eigen::MatrixXd> middle(rb * ra.transpose(), Eigen::ComputeThinU | Eigen::ComputeThinV);
-  ThinSvd out{qb * middle.matrixU(), middle.singularValues(), qa * middle.matrixV()};
+  const detail::ThinQr b = detail::householder_thin_qr(f.b);
+  const detail::ThinQr a = detail::householder_thin_qr(f.a.transpose());
+  Eigen::BDCSVD<Eigen::MatrixXd> middle(b.r * a.r.transpose(), Eigen::ComputeThinU | Eigen::ComputeThinV);
+  ThinSvd out{b.q * middle.matrixU(), middle.singularValues(), a.q * middle.matrixV()};
   orient(out);
   return out;
 }

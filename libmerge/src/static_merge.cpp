@@ -38,6 +38,12 @@ class StaticMerge final : public Merge {
   }
   Json record() const override { return static_merge_record(bank_, options_); }
   bool dense_updates() const override { return options_.space == MergeSpace::kWeight && !is_linear(options_.method); }
+  std::uint64_t working_set_bytes(const BankModule& module) const override {
+    // Linear: the concatenated factors, scaled. Dense: every expert's m x n update and the result.
+    if (is_linear(options_.method)) return 2 * sizeof(double) * (module.rows + module.cols) * module.total_rank();
+    if (dense_updates()) return sizeof(double) * (module.entries.size() + 2) * module.rows * module.cols;
+    return core_space_working_set(module);
+  }
 
  private:
   const ExpertBank& bank_;
@@ -126,6 +132,17 @@ std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOpti
 
 std::uint64_t core_space_rank(const BankModule& module) {
   return std::min<std::uint64_t>({module.total_rank(), module.rows, module.cols});
+}
+
+std::uint64_t core_space_working_set(const BankModule& module) {
+  const std::uint64_t m = module.rows, n = module.cols, r = module.total_rank();
+  const std::uint64_t p = std::min(m, r), q = std::min(n, r), k = module.entries.size();
+  const std::uint64_t doubles = (k + 6) * p * q     // the cores, the operator's work matrices
+                                + 2 * (m + n) * r   // the experts' factors and their stacks
+                                + m * p + n * q     // the bases U_B, V_A
+                                + r * (p + q)       // the cores' factors
+                                + (m + n) * q;      // the merged factors
+  return sizeof(double) * doubles;
 }
 
 std::uint64_t weighted_factor_rank(const BankModule& module, const std::vector<double>& coefficients) {

@@ -4,14 +4,19 @@
 
 namespace pwmerge::detail {
 
+ThinQr householder_thin_qr(const Eigen::MatrixXd& x) {
+  PWM_ASSERT(x.rows() >= x.cols());
+  const Eigen::HouseholderQR<Eigen::MatrixXd> qr(x);
+  const Eigen::Index k = x.cols();
+  // The thin Q formed once (blocked Householder), not the full m x m one.
+  return {qr.householderQ() * Eigen::MatrixXd::Identity(x.rows(), k), qr.matrixQR().topRows(k).triangularView<Eigen::Upper>()};
+}
+
 Eigen::MatrixXd householder_basis(const Eigen::MatrixXd& stack) {
-  const Eigen::Index m = stack.rows(), r = stack.cols();
-  PWM_ASSERT(m > r);
-  Eigen::HouseholderQR<Eigen::MatrixXd> qr(stack);
-  const Eigen::MatrixXd rfac = qr.matrixQR().topRows(r).triangularView<Eigen::Upper>();
-  Eigen::BDCSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
-  const Eigen::MatrixXd thin_q = qr.householderQ() * Eigen::MatrixXd::Identity(m, r);
-  return thin_q * svd.matrixU();
+  PWM_ASSERT(stack.rows() > stack.cols());
+  const ThinQr qr = householder_thin_qr(stack);
+  Eigen::BDCSVD<Eigen::MatrixXd> svd(qr.r, Eigen::ComputeFullU);
+  return qr.q * svd.matrixU();
 }
 
 namespace {

@@ -23,6 +23,12 @@ namespace pwmerge::detail {
 // at 2e-14 (the Householder route's own) for stacks of condition 1e6, 1536..6144 x 144..1152.
 inline constexpr double kCholeskyQr2MaxCondition = 1e6;
 
+// x = Q R by Householder, Q thin (rows x cols, orthonormal columns), R upper triangular; rows >= cols.
+struct ThinQr {
+  Eigen::MatrixXd q, r;
+};
+ThinQr householder_thin_qr(const Eigen::MatrixXd& x);
+
 Eigen::MatrixXd householder_basis(const Eigen::MatrixXd& stack);  // rows > cols
 std::optional<Eigen::MatrixXd> cholesky_qr2_basis(const Eigen::MatrixXd& stack);  // rows > cols
 

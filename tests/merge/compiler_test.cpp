@@ -10,6 +10,10 @@
 
 #include <gtest/gtest.h>
 
+#include <chrono>
+#include <condition_variable>
+#include <mutex>
+
 #include <filesystem>
 
 namespace pwmerge::test {
@@ -272,6 +276,70 @@ TEST_F(CompilerTest, OutOfMemoryNamesTheModuleAndLeavesNothing) {
     for (const auto& entry : std::filesystem::directory_iterator(dir_.path()))
       EXPECT_EQ(entry.path().filename().string().find(".pwmerge-"), std::string::npos) << entry.path();  // no staging folder left
   }
+}
+
+// A merge that claims a working set and records how many of its updates run at once. Each
+// update waits up to half a second for another to be running, so two are seen together
+// whenever the memory budget lets them run together.
+class ConcurrencyProbe final : public Merge {
+ public:
+  ConcurrencyProbe(const Merge& inner, std::uint64_t bytes) : inner_(inner), bytes_(bytes) {}
+  ModuleUpdate update(const BankModule& module) const override {
+    {
+      std::unique_lock lock(mutex_);
+      most_ = std::max(most_, ++running_);
+      changed_.notify_all();
+      changed_.wait_for(lock, std::chrono::milliseconds(500), [&] { return running_ >= 2; });
+    }
+    ModuleUpdate u = inner_.update(module);
+    std::lock_guard lock(mutex_);
+    --running_;
+    return u;
+  }
+  std::uint64_t working_set_bytes(const BankModule&) const override { return bytes_; }
+  Json record() const override { return inner_.record(); }
+  int most_at_once() const { return most_; }
+
+ private:
+  const Merge& inner_;
+  const std::uint64_t bytes_;
+  mutable std::mutex mutex_;
+  mutable std::condition_variable changed_;
+  mutable int running_ = 0, most_ = 0;
+};
+
+TEST_F(CompilerTest, MemoryBudgetBoundsTheModulesMergedAtOnceAndChangesNoByte) {
+  std::vector<PeftAdapter> adapters;
+  for (const auto& e : experts_) adapters.push_back(PeftAdapter::open(e));
+  const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
+  const auto ties = make_static_merge(bank, [] {
+    MergeOptions o;
+    o.method = MergeMethod::kTIES;
+    return o;
+  }());
+  constexpr std::uint64_t kMegabyte = 1 << 20;
+  // budget, each module's working set, how many modules may run at once (two threads, two modules)
+  const struct {
+    std::uint64_t budget, working_set;
+    int at_once;
+  } cases[] = {{1024 * kMegabyte, kMegabyte, 2}, {kMegabyte, kMegabyte, 1}, {1024, kMegabyte, 1}, {0, 1, 1}};
+  std::vector<fs::path> outputs;
+  for (const auto& c : cases) {
+    const ConcurrencyProbe probe(*ties, c.working_set);
+    CompileRequest request;
+    request.bank = &bank;
+    request.merge = &probe;
+    CompileOptions options;
+    options.out_dir = dir_ / ("budget-" + std::to_string(outputs.size()));
+    options.format = OutputFormat::kAdapter;
+    options.threads = 2;
+    options.memory_budget = c.budget;
+    compile(request, options);  // a module larger than the whole budget still runs, alone
+    EXPECT_EQ(probe.most_at_once(), c.at_once) << "budget " << c.budget << ", working set " << c.working_set;
+    outputs.push_back(options.out_dir);
+  }
+  for (std::size_t i = 1; i < outputs.size(); ++i)
+    EXPECT_EQ(read_file(outputs[i] / "adapter_model.safetensors"), read_file(outputs[0] / "adapter_model.safetensors")) << i;
 }
 
 }  // namespace

@@ -58,6 +58,11 @@ struct CompileOptions {
   bool force = false;     // replace an existing destination
   unsigned threads = 0;   // 0 = hardware concurrency
   std::optional<std::int64_t> out_rank;  // adapter output only
+  // Bytes of module working sets (Merge::working_set_bytes) the workers hold at once; a module
+  // larger than this runs alone. Bounds memory for large banks (K = 144 in Core Space) and
+  // dense weight-space merges, at the cost of running fewer such modules in parallel; 0 runs
+  // one module at a time.
+  std::uint64_t memory_budget = std::uint64_t{1} << 30;
 
   bool is_valid(bool have_base, std::string* error) const;
   unsigned resolved_threads() const;

@@ -24,6 +24,9 @@ namespace pwmerge {
 
 // min(sum_t r_t, m, n): the rank of any update expressed in the module's Core Space.
 std::uint64_t core_space_rank(const BankModule& module);
+// About the bytes a Core Space merge of the module holds at its peak: the K p x q cores and
+// their factors, the stacks, the bases, a few core-sized work matrices and the result.
+std::uint64_t core_space_working_set(const BankModule& module);
 
 class Merge {
  public:
@@ -36,6 +39,10 @@ class Merge {
   // Whether updates are dense m x n matrices (nonlinear weight-space merges): the compiler then
   // holds one module per worker instead of a window of them.
   virtual bool dense_updates() const { return false; }
+  // About the bytes update(module) holds at its peak. The compiler runs modules concurrently only
+  // while their sum stays within its memory budget (CompileOptions::memory_budget), so this
+  // bounds a compile's memory whatever the number of threads. Default: a Core Space merge's.
+  virtual std::uint64_t working_set_bytes(const BankModule& module) const { return core_space_working_set(module); }
 };
 
 }  // namespace pwmerge
