@@ -195,7 +195,7 @@ const std::vector<double> kUnitWeights(kExperts, 1.0);
 
 Eigen::MatrixXd core_space_result(const pwmerge::MergeOptions& options, const std::vector<pwmerge::ExpertFactors>& experts) {
   const pwmerge::CoreSpace space = pwmerge::build_core_space(experts);
-  return space.reconstruct_dense(pwmerge::merge_matrices(options, space.cores, kUnitWeights));
+  return space.reconstruct_dense(pwmerge::merge_matrices(options, space.cores, kUnitWeights, "", nullptr, &space.factors));
 }
 
 void BM_NonlinearCoreSpace(benchmark::State& state, const std::string& method) {

@@ -16,7 +16,7 @@ Command add_synth(CLI::App& app) {
   auto json = std::make_shared<bool>(false);
   cmd->add_option("--profile", options->profile, "Shapes: gr00t-n1.5 (real sizes) or gr00t-n1.5-tiny (widths / 16)")
       ->check(CLI::IsMember({"gr00t-n1.5", "gr00t-n1.5-tiny"}))->capture_default_str();
-  cmd->add_option("--experts", options->experts, "Number of experts")->required()->check(CLI::Range(1, 99));
+  cmd->add_option("--experts", options->experts, "Number of experts")->required()->check(CLI::Range(std::size_t{1}, kMaxSynthExperts));
   cmd->add_option("--rank", options->rank, "LoRA rank r")->capture_default_str();
   cmd->add_option("--alpha", options->alpha, "LoRA alpha (scale alpha/r)")->capture_default_str();
   cmd->add_option("--layout", *layout, "all-linear: 120 modules (q,k,v,out,ff); qkv: 60 modules (the public GR00T script)")

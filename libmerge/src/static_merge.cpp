@@ -109,13 +109,14 @@ ModuleUpdate StaticMerge::update(const BankModule& module) const {
 }  // namespace
 
 Eigen::MatrixXd merge_matrices(const MergeOptions& options, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights,
-                               std::string_view module, Json* diagnostics) {
+                               std::string_view module, Json* diagnostics, const std::vector<LowRankUpdate>* factors) {
   PWM_ASSERT(weights.size() == tensors.size());
   std::string error;
   if (!options.is_valid(tensors.size(), &error)) throw_error(ErrorCategory::kUsage, "", error);
   std::vector<std::size_t> experts(tensors.size());
   for (std::size_t i = 0; i < experts.size(); ++i) experts[i] = i;
-  return apply_method(options.resolved(), tensors, weights, experts, module, diagnostics);
+  PWM_ASSERT(!factors || factors->size() == tensors.size());
+  return apply_method(options.resolved(), tensors, weights, experts, module, diagnostics, nullptr, factors);
 }
 
 std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOptions& options, const Checkpoint* base) {

@@ -375,7 +375,8 @@ bool SynthOptions::is_valid(std::string* error) const {
   };
   if (profile != "gr00t-n1.5" && profile != "gr00t-n1.5-tiny")
     return fail("--profile = " + profile + ", violated constraint: gr00t-n1.5 or gr00t-n1.5-tiny");
-  if (experts < 1 || experts > 99) return fail("--experts = " + std::to_string(experts) + ", violated constraint: 1 <= experts <= 99");
+  if (experts < 1 || experts > kMaxSynthExperts)
+    return fail("--experts = " + std::to_string(experts) + ", violated constraint: 1 <= experts <= " + std::to_string(kMaxSynthExperts));
   const std::uint64_t narrowest = 1536 / profile_divisor(profile);
   if (rank < 1 || rank > narrowest)
     return fail("--rank = " + std::to_string(rank) + ", violated constraint: 1 <= rank <= " + std::to_string(narrowest));
@@ -492,7 +493,7 @@ SynthReport synthesize(const SynthOptions& options) {
   for (std::size_t t = 0; t < options.experts; ++t) all_tasks[t] = t;
   const std::string shared_metadata = detail::synth_expert_metadata(options.seed, all_tasks);
   for (std::size_t e = 0; e < options.experts; ++e) {
-    const std::string name = detail::synth_expert_name(e);
+    const std::string name = detail::synth_expert_name(e, options.experts);
     const std::string dir = fs::path(stage.path_for(std::string("experts/") + name + "/x")).parent_path().string();
     write_expert(dir, e, divisor, options,
                  options.interface == SynthInterface::kShared ? shared_metadata : detail::synth_expert_metadata(options.seed, {e}));

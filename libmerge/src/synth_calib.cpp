@@ -54,7 +54,7 @@ void write_synth_calibration(const std::string& path, std::uint64_t divisor, con
   for (const auto& module : gr00t_adapted_modules(options.layout)) {
     const auto base = std::find_if(tensors.begin(), tensors.end(), [&](const SynthTensor& t) { return t.name == module + ".weight"; });
     for (std::size_t e = 0; e < options.experts; ++e) {
-      const std::string name = std::string(kCalibRawPrefix) + module + "." + synth_expert_name(e);
+      const std::string name = std::string(kCalibRawPrefix) + module + "." + synth_expert_name(e, options.experts);
       plans.push_back({name, options.base_dtype, {options.calib_tokens, base->shape[1]}});
       what[name] = {module, e};
     }

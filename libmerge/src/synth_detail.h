@@ -4,6 +4,7 @@
 
 #include <pwmerge/synth.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <string>
 #include <string_view>
@@ -67,8 +68,12 @@ inline bool is_cross_attention_kv(const std::string& module) {
 }
 
 // The folder name of expert `index`: expert-00, expert-01, ...
-inline std::string synth_expert_name(std::size_t index) {
-  return std::string("expert-") + (index < 10 ? "0" : "") + std::to_string(index);
+// expert-NN, zero-padded to the digits of the bank's last index (at least two), so the names
+// sort in index order however many experts there are.
+inline std::string synth_expert_name(std::size_t index, std::size_t count) {
+  const std::size_t width = std::max<std::size_t>(2, std::to_string(count - 1).size());
+  const std::string digits = std::to_string(index);
+  return "expert-" + std::string(width - std::min(width, digits.size()), '0') + digits;
 }
 
 // Writes the calibration inputs of options.calib_tokens per expert and module (synth.h).

@@ -22,6 +22,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdlib>
 #include <filesystem>
 #include <memory>
@@ -71,6 +72,23 @@ class Gr00tRuns : public ::testing::Test {
   TempDir scratch_;
 };
 std::unique_ptr<TempDir> Gr00tRuns::dir_;
+
+TEST_F(Gr00tRuns, SynthNamesBanksOfMoreThanAHundredExpertsInIndexOrder) {
+  // 101 experts: three digits, so the names (and --experts-dir's sorted listing) keep index order;
+  // up to 100 the names stay expert-00 .. expert-99.
+  ASSERT_EQ(run_cli("synth --experts 101 --layout qkv --out " + (scratch_ / "wide")), 0);
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(scratch_ / "wide/experts")) names.push_back(e.path().filename().string());
+  std::sort(names.begin(), names.end());
+  ASSERT_EQ(names.size(), 101u);
+  EXPECT_EQ(names.front(), "expert-000");
+  EXPECT_EQ(names[7], "expert-007");
+  EXPECT_EQ(names.back(), "expert-100");
+  std::string err;
+  EXPECT_EQ(run_cli("synth --experts 257 --out " + (scratch_ / "too-wide"), nullptr, &err), 2);
+  EXPECT_NE(err.find("--experts"), std::string::npos) << err;
+  EXPECT_FALSE(fs::exists(scratch_ / "too-wide"));
+}
 
 TEST_F(Gr00tRuns, SynthWritesTheTrainersRunFolders) {
   for (int t = 0; t < 3; ++t)

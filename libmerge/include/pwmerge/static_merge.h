@@ -30,9 +30,12 @@ std::unique_ptr<Merge> make_static_merge(const ExpertBank& bank, const MergeOpti
 // as options.space says), `weights` one coefficient per matrix (used by the methods that take
 // weights), expert indices 0..K-1 and `module` keying random draws, before lambda; the
 // method's diagnostics go to `diagnostics` when given. Validates `options` for K experts
-// (kUsage). What the benchmarks time per module.
+// (kUsage). With `factors` (Core Space cores as CoreSpace::factors holds them, OperatorInput's
+// field) the SVD-based methods take each core's SVD from them, as the compiler does. What the
+// benchmarks time per module.
 Eigen::MatrixXd merge_matrices(const MergeOptions& options, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<double>& weights,
-                               std::string_view module = "", Json* diagnostics = nullptr);
+                               std::string_view module = "", Json* diagnostics = nullptr,
+                               const std::vector<LowRankUpdate>* factors = nullptr);
 
 // sum_t c_t B_t A_t over the experts that adapt `module`, as stacked factors
 // B = [c_1 B_1 .. c_K B_K], A = [A_1; ..; A_K] in expert order; experts with c_t = 0 are left

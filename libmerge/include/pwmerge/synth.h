@@ -4,7 +4,8 @@
 //   OUT/base/      config.json, model-0000{1,2,3}-of-00003.safetensors + index,
 //                  experiment_cfg/metadata.json with the pre-training embodiments only
 //                  (gr1, oxe_droid, agibot_genie1; no new_embodiment)
-//   OUT/experts/expert-NN/   a fine-tuning run folder: adapter_config.json (PEFT 0.17's full
+//   OUT/experts/expert-NN/   (NN zero-padded to the digits of the last index, at least two)
+//                  a fine-tuning run folder: adapter_config.json (PEFT 0.17's full
 //                  field set, target_modules shortened to suffixes as PEFT stores >= 20
 //                  targets), adapter_model.safetensors (F32 factors, keys base_model.model.
 //                  <module>.lora_{A,B}.weight), README.md, experiment_cfg/metadata.json
@@ -57,6 +58,9 @@
 
 namespace pwmerge {
 
+// Up to 256 experts: the size of the adapter libraries routing studies use.
+inline constexpr std::size_t kMaxSynthExperts = 256;
+
 enum class SynthLayout { kAllLinear, kQkv };
 // kShared: one normalization for every expert (what merging needs); kTaskSpecific: the paper's
 // ablation bank, each expert with its own statistics and a trained action encoder/decoder.
@@ -64,7 +68,7 @@ enum class SynthInterface { kShared, kTaskSpecific };
 
 struct SynthOptions {
   std::string profile = "gr00t-n1.5-tiny";  // gr00t-n1.5 | gr00t-n1.5-tiny
-  std::size_t experts = 4;
+  std::size_t experts = 4;  // 1 .. kMaxSynthExperts
   std::uint64_t rank = 8;
   double alpha = 16;
   SynthLayout layout = SynthLayout::kAllLinear;
