@@ -39,9 +39,14 @@ class StaticMerge final : public Merge {
   Json record() const override { return static_merge_record(bank_, options_); }
   bool dense_updates() const override { return options_.space == MergeSpace::kWeight && !is_linear(options_.method); }
   std::uint64_t working_set_bytes(const BankModule& module) const override {
-    // Linear: the concatenated factors, scaled. Dense: every expert's m x n update and the result.
+    // Linear: the concatenated factors, scaled. Weight-space TIES: the kept entries of every
+    // expert as (index, value) pairs, the votes, one dense update being trimmed and the result.
+    // Other dense merges: every expert's m x n update and the result.
+    const std::uint64_t mn = module.rows * module.cols, k = module.entries.size();
     if (is_linear(options_.method)) return 2 * sizeof(double) * (module.rows + module.cols) * module.total_rank();
-    if (dense_updates()) return sizeof(double) * (module.entries.size() + 2) * module.rows * module.cols;
+    if (dense_updates() && options_.method == MergeMethod::kTIES)
+      return static_cast<std::uint64_t>(sizeof(double) * static_cast<double>(mn) * (4 + 2 * static_cast<double>(k) * *options_.density));
+    if (dense_updates()) return sizeof(double) * (k + 2) * mn;
     return core_space_working_set(module);
   }
 
