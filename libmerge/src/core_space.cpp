@@ -9,7 +9,8 @@
 
 namespace pwmerge {
 
-void apply_sign_convention(Eigen::MatrixXd& basis) {
+void apply_sign_convention(Eigen::MatrixXd& basis, Eigen::MatrixXd* coordinates) {
+  PWM_ASSERT(!coordinates || coordinates->rows() == basis.cols());
   for (Eigen::Index j = 0; j < basis.cols(); ++j) {
     Eigen::Index best = 0;
     double best_abs = -1.0;
@@ -20,24 +21,35 @@ void apply_sign_convention(Eigen::MatrixXd& basis) {
         best = i;
       }
     }
-    if (basis(best, j) < 0) basis.col(j) = -basis.col(j);
+    if (basis(best, j) < 0) {
+      basis.col(j) = -basis.col(j);
+      if (coordinates) coordinates->row(j) = -coordinates->row(j);
+    }
   }
 }
 
-Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack) {
-  Eigen::MatrixXd basis;
+namespace {
+
+// The oriented basis of a stack's column space and the stack's coordinates in it,
+// basis^T stack, each row flipped with its basis vector.
+detail::StackBasis oriented_basis(const Eigen::MatrixXd& stack) {
+  detail::StackBasis out;
   if (stack.rows() > stack.cols()) {
     // stack = Q R, SVD(R) = W S Z^T  =>  the left singular vectors of the stack are Q W; the
     // level-3 route when the stack is well conditioned, else Householder (tall_basis.h).
-    std::optional<Eigen::MatrixXd> fast = detail::cholesky_qr2_basis(stack);
-    basis = fast ? std::move(*fast) : detail::householder_basis(stack);
+    out = detail::stack_basis(stack);
   } else {
     Eigen::BDCSVD<Eigen::MatrixXd> svd(stack, Eigen::ComputeThinU);
-    basis = svd.matrixU();  // m x m, p = min(m, R) = m
+    out.basis = svd.matrixU();  // m x m, p = min(m, R) = m
+    out.coordinates = out.basis.transpose() * stack;
   }
-  apply_sign_convention(basis);
-  return basis;
+  apply_sign_convention(out.basis, &out.coordinates);
+  return out;
 }
+
+}  // namespace
+
+Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack) { return oriented_basis(stack).basis; }
 
 CoreSpace build_core_space(const std::vector<ExpertFactors>& experts) {
   PWM_ASSERT(!experts.empty());
@@ -53,21 +65,25 @@ CoreSpace build_core_space(const std::vector<ExpertFactors>& experts) {
     a_stack_t.middleCols(at, e.a.rows()) = e.a.transpose();
     at += e.b.cols();
   }
-  CoreSpace space;
-  space.u_b = orthonormal_column_basis(b_stack);
   // The row space of A is the column space of A^T; working on the transpose is what makes the
   // thin SVD of the wide stack cheap.
-  space.v_a = orthonormal_column_basis(a_stack_t);
+  detail::StackBasis b = oriented_basis(b_stack), a = oriented_basis(a_stack_t);
+  CoreSpace space;
+  space.u_b = std::move(b.basis);
+  space.v_a = std::move(a.basis);
+  // U_B^T B_t and A_t V_A = (V_A^T A_t^T)^T are the stacks' coordinates, block by block: no
+  // m-sized product per expert.
   space.cores.reserve(experts.size());
   space.factors.reserve(experts.size());
-  for (const auto& e : experts) {
-    LowRankUpdate f{space.u_b.transpose() * e.b, e.a * space.v_a};
+  for (Eigen::Index at = 0; const auto& e : experts) {
+    const Eigen::Index r = e.b.cols();
+    LowRankUpdate f{b.coordinates.middleCols(at, r), a.coordinates.middleCols(at, r).transpose()};
+    at += r;
     space.cores.push_back(f.b * f.a);
     space.factors.push_back(std::move(f));
   }
   return space;
 }
-
 Eigen::MatrixXd CoreSpace::reconstruct_dense(const Eigen::MatrixXd& merged_core) const {
   return u_b * merged_core * v_a.transpose();
 }

@@ -12,13 +12,6 @@ ThinQr householder_thin_qr(const Eigen::MatrixXd& x) {
   return {qr.householderQ() * Eigen::MatrixXd::Identity(x.rows(), k), qr.matrixQR().topRows(k).triangularView<Eigen::Upper>()};
 }
 
-Eigen::MatrixXd householder_basis(const Eigen::MatrixXd& stack) {
-  PWM_ASSERT(stack.rows() > stack.cols());
-  const ThinQr qr = householder_thin_qr(stack);
-  Eigen::BDCSVD<Eigen::MatrixXd> svd(qr.r, Eigen::ComputeFullU);
-  return qr.q * svd.matrixU();
-}
-
 namespace {
 
 // x <- x U^-1 with G = x^T x = U^T U; false when G is not numerically positive definite.
@@ -33,17 +26,30 @@ bool cholesky_qr_step(Eigen::MatrixXd& x, Eigen::MatrixXd& u) {
   return true;
 }
 
+std::optional<ThinQr> cholesky_qr2(const Eigen::MatrixXd& stack) {
+  ThinQr qr{stack, {}};
+  Eigen::MatrixXd u1, u2;
+  if (!cholesky_qr_step(qr.q, u1) || !cholesky_qr_step(qr.q, u2)) return std::nullopt;
+  qr.r = u2.triangularView<Eigen::Upper>() * u1.triangularView<Eigen::Upper>().toDenseMatrix();
+  return qr;
+}
+
 }  // namespace
 
-std::optional<Eigen::MatrixXd> cholesky_qr2_basis(const Eigen::MatrixXd& stack) {
+std::optional<StackBasis> stack_basis_by(const Eigen::MatrixXd& stack, QrRoute route) {
   PWM_ASSERT(stack.rows() > stack.cols());
-  Eigen::MatrixXd q = stack, u1, u2;
-  if (!cholesky_qr_step(q, u1) || !cholesky_qr_step(q, u2)) return std::nullopt;
-  const Eigen::MatrixXd rfac = u2.triangularView<Eigen::Upper>() * u1.triangularView<Eigen::Upper>().toDenseMatrix();
-  Eigen::BDCSVD<Eigen::MatrixXd> svd(rfac, Eigen::ComputeFullU);
+  std::optional<ThinQr> qr = route == QrRoute::kCholeskyQr2 ? cholesky_qr2(stack) : householder_thin_qr(stack);
+  if (!qr) return std::nullopt;
+  Eigen::BDCSVD<Eigen::MatrixXd> svd(qr->r, Eigen::ComputeFullU);
   const Eigen::VectorXd& s = svd.singularValues();
-  if (!(s(s.size() - 1) * kCholeskyQr2MaxCondition >= s(0))) return std::nullopt;
-  return q * svd.matrixU();
+  if (route == QrRoute::kCholeskyQr2 && !(s(s.size() - 1) * kCholeskyQr2MaxCondition >= s(0))) return std::nullopt;
+  const Eigen::MatrixXd& w = svd.matrixU();
+  return StackBasis{qr->q * w, w.transpose() * qr->r, route};
+}
+
+StackBasis stack_basis(const Eigen::MatrixXd& stack) {
+  if (std::optional<StackBasis> fast = stack_basis_by(stack, QrRoute::kCholeskyQr2)) return std::move(*fast);
+  return *stack_basis_by(stack, QrRoute::kHouseholder);
 }
 
 }  // namespace pwmerge::detail

@@ -72,6 +72,9 @@ TEST(FactoredSvd, CoresOfIdenticalAndOfRealisticExpertsMatchTheirDenseSvd) {
   const CoreSpace space = build_core_space(mixed);
   for (std::size_t t = 0; t < mixed.size(); ++t) {
     EXPECT_EQ(space.cores[t], space.factors[t].b * space.factors[t].a) << "the cores are the factors' products, bit for bit";
+    // The factors are U_B^T B_t and A_t V_A, read off the QR rather than multiplied out.
+    EXPECT_LT((space.factors[t].b - space.u_b.transpose() * mixed[t].b).norm(), 1e-13 * mixed[t].b.norm()) << t;
+    EXPECT_LT((space.factors[t].a - mixed[t].a * space.v_a).norm(), 1e-13 * mixed[t].a.norm()) << t;
     expect_same_svd(factored_svd(space.factors[t]), thin_svd(space.cores[t]), mixed[t].b.cols());
   }
 }

@@ -19,7 +19,8 @@
 //    of largest magnitude is positive (lowest index on ties). With it, basis-dependent merges
 //    such as TIES are reproducible bit for bit: single-threaded, no data-dependent parallelism.
 //  * Cores are formed from the factors, never from a dense dW:
-//    M_t = (U_B^T B_t)(A_t V_A), and both factors are kept beside the core.
+//    M_t = (U_B^T B_t)(A_t V_A), and both factors are kept beside the core. The factors are
+//    the stacks' coordinates in the bases, W^T R from the same QR (stack = Q R, basis Q W).
 #pragma once
 
 #include <pwmerge/bank.h>
@@ -49,7 +50,8 @@ CoreSpace build_core_space(const std::vector<ExpertFactors>& experts);
 
 // Orthonormal basis of the column space of `stack` (rows >= 1): thin SVD, sign convention.
 Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack);
-// Flips columns so that each column's largest-magnitude entry is positive (lowest index on ties).
-void apply_sign_convention(Eigen::MatrixXd& basis);
+// Flips columns so that each column's largest-magnitude entry is positive (lowest index on ties);
+// with `coordinates` (one row per basis vector), flips each flipped vector's row there too.
+void apply_sign_convention(Eigen::MatrixXd& basis, Eigen::MatrixXd* coordinates = nullptr);
 
 }  // namespace pwmerge
