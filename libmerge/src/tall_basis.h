@@ -35,7 +35,7 @@ enum class QrRoute { kCholeskyQr2, kHouseholder };
 struct StackBasis {
   Eigen::MatrixXd basis;        // m x R, orthonormal columns
   Eigen::MatrixXd coordinates;  // R x R, basis^T stack
-  QrRoute route;
+  QrRoute route = QrRoute::kHouseholder;  // how Q R was found (the wide case's SVD: neither, left at this)
 };
 
 // By the given route (rows > cols); nullopt when Cholesky QR2 is refused.

@@ -279,17 +279,18 @@ TEST_F(CompilerTest, OutOfMemoryNamesTheModuleAndLeavesNothing) {
 }
 
 // A merge that claims a working set and records how many of its updates run at once. Each
-// update waits up to half a second for another to be running, so two are seen together
-// whenever the memory budget lets them run together.
+// update waits up to `wait` for another to be running: where the budget lets two run together
+// the wait ends as soon as the second starts (a long bound, so a loaded machine cannot hide
+// it); where it must not, a short one shows that no second started meanwhile.
 class ConcurrencyProbe final : public Merge {
  public:
-  ConcurrencyProbe(const Merge& inner, std::uint64_t bytes) : inner_(inner), bytes_(bytes) {}
+  ConcurrencyProbe(const Merge& inner, std::uint64_t bytes, std::chrono::milliseconds wait) : inner_(inner), bytes_(bytes), wait_(wait) {}
   ModuleUpdate update(const BankModule& module) const override {
     {
       std::unique_lock lock(mutex_);
       most_ = std::max(most_, ++running_);
       changed_.notify_all();
-      changed_.wait_for(lock, std::chrono::milliseconds(500), [&] { return running_ >= 2; });
+      changed_.wait_for(lock, wait_, [&] { return running_ >= 2; });
     }
     ModuleUpdate u = inner_.update(module);
     std::lock_guard lock(mutex_);
@@ -303,6 +304,7 @@ class ConcurrencyProbe final : public Merge {
  private:
   const Merge& inner_;
   const std::uint64_t bytes_;
+  const std::chrono::milliseconds wait_;
   mutable std::mutex mutex_;
   mutable std::condition_variable changed_;
   mutable int running_ = 0, most_ = 0;
@@ -325,7 +327,7 @@ TEST_F(CompilerTest, MemoryBudgetBoundsTheModulesMergedAtOnceAndChangesNoByte) {
   } cases[] = {{1024 * kMegabyte, kMegabyte, 2}, {kMegabyte, kMegabyte, 1}, {1024, kMegabyte, 1}, {0, 1, 1}};
   std::vector<fs::path> outputs;
   for (const auto& c : cases) {
-    const ConcurrencyProbe probe(*ties, c.working_set);
+    const ConcurrencyProbe probe(*ties, c.working_set, std::chrono::milliseconds(c.at_once == 2 ? 20000 : 300));
     CompileRequest request;
     request.bank = &bank;
     request.merge = &probe;
