@@ -95,9 +95,11 @@ LowRankUpdate CoreSpace::reconstruct_factors(const Eigen::MatrixXd& merged_core)
 LowRankUpdate truncate_update(const LowRankUpdate& update, Eigen::Index rank, TruncationReport* report) {
   PWM_ASSERT(rank >= 1);
   // B = Qb Rb, A^T = Qa Ra  =>  B A = Qb (Rb Ra^T) Qa^T; the SVD of the small core gives the rest.
-  const Eigen::MatrixXd qb = orthonormal_column_basis(update.b);
-  const Eigen::MatrixXd qa = orthonormal_column_basis(update.a.transpose());
-  const Eigen::MatrixXd core = (qb.transpose() * update.b) * (update.a * qa);
+  // Qb^T B and Qa^T A^T are the coordinates the bases come with: no product with B or A again.
+  const detail::StackBasis b = oriented_basis(update.b), a = oriented_basis(update.a.transpose());
+  const Eigen::MatrixXd& qb = b.basis;
+  const Eigen::MatrixXd& qa = a.basis;
+  const Eigen::MatrixXd core = b.coordinates * a.coordinates.transpose();
   const ThinSvd svd = thin_svd(core);
   const Eigen::VectorXd& s = svd.s;
   const Eigen::Index keep = std::min<Eigen::Index>(rank, s.size());

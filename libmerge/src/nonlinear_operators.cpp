@@ -1,6 +1,7 @@
 #include <pwmerge/nonlinear_operators.h>
 
 #include <pwmerge/consensus.h>
+#include <pwmerge/core_space.h>
 #include <pwmerge/error.h>
 #include <pwmerge/low_rank.h>
 
@@ -46,18 +47,12 @@ long long round_half_even(double value) {
 
 namespace {
 
-// The sign convention of every SVD here: each left singular vector's largest-magnitude entry
-// positive (lowest index on ties), its right singular vector flipped with it.
+// The sign convention of every SVD here, Core Space's (apply_sign_convention): each left
+// singular vector's largest-magnitude entry positive, its right singular vector flipped with it.
 void orient(ThinSvd& svd) {
-  for (Eigen::Index j = 0; j < svd.u.cols(); ++j) {
-    Eigen::Index best = 0;
-    for (Eigen::Index i = 1; i < svd.u.rows(); ++i)
-      if (std::abs(svd.u(i, j)) > std::abs(svd.u(best, j))) best = i;
-    if (svd.u(best, j) < 0) {
-      svd.u.col(j) = -svd.u.col(j);
-      svd.v.col(j) = -svd.v.col(j);
-    }
-  }
+  Eigen::MatrixXd vt = svd.v.transpose();
+  apply_sign_convention(svd.u, &vt);
+  svd.v = vt.transpose();
 }
 
 }  // namespace
