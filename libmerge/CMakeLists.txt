@@ -11,6 +11,7 @@ add_library(pwmerge_merge
   src/bank.cpp
   src/core_space.cpp
   src/tall_basis.cpp
+  src/lapack_svd.cpp
   src/knots_space.cpp
   src/operators.cpp
   src/methods.cpp

@@ -3,6 +3,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/nonlinear_operators.h>
 
+#include "lapack_svd.h"
 #include "tall_basis.h"
 
 #include <optional>
@@ -39,8 +40,7 @@ detail::StackBasis oriented_basis(const Eigen::MatrixXd& stack) {
     // level-3 route when the stack is well conditioned, else Householder (tall_basis.h).
     out = detail::stack_basis(stack);
   } else {
-    Eigen::BDCSVD<Eigen::MatrixXd> svd(stack, Eigen::ComputeThinU);
-    out.basis = svd.matrixU();  // m x m, p = min(m, R) = m
+    out.basis = detail::lapack_thin_svd(stack, "Core Space basis").u;  // m x m, p = min(m, R) = m
     out.coordinates = out.basis.transpose() * stack;
   }
   apply_sign_convention(out.basis, &out.coordinates);

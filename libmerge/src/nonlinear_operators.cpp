@@ -5,6 +5,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/low_rank.h>
 
+#include "lapack_svd.h"
 #include "magnitude_order.h"
 #include "tall_basis.h"
 
@@ -58,10 +59,7 @@ void orient(ThinSvd& svd) {
 }  // namespace
 
 ThinSvd thin_svd(const Eigen::MatrixXd& x) {
-  // Divide and conquer (Jacobi below 16 columns, inside Eigen): 5x faster than Jacobi at
-  // 144 x 144 and just as deterministic.
-  Eigen::BDCSVD<Eigen::MatrixXd> svd(x, Eigen::ComputeThinU | Eigen::ComputeThinV);
-  ThinSvd out{svd.matrixU(), svd.singularValues(), svd.matrixV()};
+  ThinSvd out = detail::lapack_thin_svd(x, "thin SVD");
   orient(out);
   return out;
 }
@@ -75,8 +73,8 @@ ThinSvd factored_svd(const LowRankUpdate& f) {
   // singular values the same subspaces a dense SVD finds.
   const detail::ThinQr b = detail::householder_thin_qr(f.b);
   const detail::ThinQr a = detail::householder_thin_qr(f.a.transpose());
-  Eigen::BDCSVD<Eigen::MatrixXd> middle(b.r * a.r.transpose(), Eigen::ComputeThinU | Eigen::ComputeThinV);
-  ThinSvd out{b.q * middle.matrixU(), middle.singularValues(), a.q * middle.matrixV()};
+  const ThinSvd middle = detail::lapack_thin_svd(b.r * a.r.transpose(), "factored SVD");
+  ThinSvd out{b.q * middle.u, middle.s, a.q * middle.v};
   orient(out);
   return out;
 }

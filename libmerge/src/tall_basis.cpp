@@ -1,11 +1,15 @@
 #include "tall_basis.h"
 
+#include "gemm.h"
+#include "lapack_svd.h"
+
 #include <pwmerge/error.h>
 
 namespace pwmerge::detail {
 
 ThinQr householder_thin_qr(const Eigen::MatrixXd& x) {
   PWM_ASSERT(x.rows() >= x.cols());
+  use_single_threaded_blas();
   const Eigen::HouseholderQR<Eigen::MatrixXd> qr(x);
   const Eigen::Index k = x.cols();
   // The thin Q formed once (blocked Householder), not the full m x m one.
@@ -38,12 +42,14 @@ std::optional<ThinQr> cholesky_qr2(const Eigen::MatrixXd& stack) {
 
 std::optional<StackBasis> stack_basis_by(const Eigen::MatrixXd& stack, QrRoute route) {
   PWM_ASSERT(stack.rows() > stack.cols());
+  // Before the first product: OpenBLAS's own threads would change the bits with their count.
+  use_single_threaded_blas();
   std::optional<ThinQr> qr = route == QrRoute::kCholeskyQr2 ? cholesky_qr2(stack) : householder_thin_qr(stack);
   if (!qr) return std::nullopt;
-  Eigen::BDCSVD<Eigen::MatrixXd> svd(qr->r, Eigen::ComputeFullU);
-  const Eigen::VectorXd& s = svd.singularValues();
+  const ThinSvd svd = lapack_thin_svd(qr->r, "Core Space basis");  // R is square: thin U is all of U
+  const Eigen::VectorXd& s = svd.s;
   if (route == QrRoute::kCholeskyQr2 && !(s(s.size() - 1) * kCholeskyQr2MaxCondition >= s(0))) return std::nullopt;
-  const Eigen::MatrixXd& w = svd.matrixU();
+  const Eigen::MatrixXd& w = svd.u;
   return StackBasis{qr->q * w, w.transpose() * qr->r, route};
 }
 

@@ -13,6 +13,7 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <map>
 #include <memory>
 
 namespace pwmerge::test {
@@ -107,6 +108,51 @@ std::string method_test_name(const ::testing::TestParamInfo<std::string>& p) {
   return p.param == "iso-cts" ? "IsoCts" : p.param == "iso-c" ? "IsoC" : p.param;
 }
 INSTANTIATE_TEST_SUITE_P(Methods, CliMethods, ::testing::Values("ties", "tsv", "iso-cts", "iso-c"), method_test_name);
+
+// A weight-space merge stored as an adapter of rank N is a best rank-N approximation of the
+// merged update. On this 4-expert bank Eigen 3.4.0's BDCSVD (pwmerge's SVD until 2026-12) read
+// outside an index array while truncating the TSV result and wrote NaN factors. The reference
+// spectrum is Jacobi's SVD, an independent algorithm.
+TEST(CliWeightSpaceAdapter, IsTheTruncatedSvdOfTheWeightSpaceMerge) {
+  TempDir dir;
+  const std::string bank = dir / "bank";
+  ASSERT_EQ(run_cli("synth --profile gr00t-n1.5-tiny --experts 4 --out " + bank), 0);
+  const std::vector<std::string> modules = {"action_head.model.transformer_blocks.13.attn1.to_out.0",  // where BDCSVD failed
+                                            "action_head.model.transformer_blocks.0.attn1.to_k"};
+  std::map<std::string, std::vector<Eigen::MatrixXd>> updates;
+  for (int t = 0; t < 4; ++t) {
+    const PeftAdapter e = PeftAdapter::open(bank + "/experts/expert-0" + std::to_string(t));
+    for (const auto& module : modules) {
+      const LoraModule* m = e.find(module);
+      updates[module].push_back(e.config().scale_for(module) * read_matrix(e.weights(), m->b->name) * read_matrix(e.weights(), m->a->name));
+    }
+  }
+  constexpr Eigen::Index kRank = 4;
+  for (const std::string method : {"tsv", "iso-cts", "iso-c", "ties"}) {
+    SCOPED_TRACE(method);
+    const std::string out = dir / ("adapter-" + method);
+    ASSERT_EQ(run_cli("static --space weight --format adapter --out-rank 4 --lambda 0.5 --method " + method + " --base " + bank +
+                      "/base --experts-dir " + bank + "/experts --out " + out),
+              0);
+    const PeftAdapter adapter = PeftAdapter::open(out);
+    for (const auto& module : modules) {
+      const std::vector<Eigen::MatrixXd>& t = updates.at(module);
+      const Eigen::MatrixXd merged = 0.5 * (method == "tsv"       ? tsv_merge(t, nullptr)
+                                            : method == "iso-cts" ? iso_cts_merge(t, 0.8, nullptr)
+                                            : method == "iso-c"   ? iso_c_merge(t, nullptr)
+                                                                  : ties_merge(t, 0.2, SignMethod::kMass, nullptr));
+      const Eigen::JacobiSVD<Eigen::MatrixXd> svd(merged);
+      const double optimal_error = svd.singularValues().tail(svd.singularValues().size() - kRank).norm();
+      const LoraModule* m = adapter.find(module);
+      ASSERT_NE(m, nullptr) << module;
+      const Eigen::MatrixXd b = read_matrix(adapter.weights(), m->b->name), a = read_matrix(adapter.weights(), m->a->name);
+      EXPECT_EQ(b.cols(), kRank) << module;
+      // Eckart-Young: no rank-4 matrix is closer, and the optimum is reached (however close the
+      // 4th and 5th singular values are, which TSV's near-isotropic spectra make them).
+      EXPECT_NEAR((merged - b * a).norm(), optimal_error, 1e-5 * merged.norm()) << module;
+    }
+  }
+}
 
 TEST(CliMethodFlags, InvalidValuesAreUsageErrorsNamingTheFlag) {
   TempDir dir;

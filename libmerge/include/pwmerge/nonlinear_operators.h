@@ -88,7 +88,7 @@ struct ThinSvd {
   Eigen::VectorXd s;  // q, descending
   Eigen::MatrixXd v;  // n x q
 };
-// Deterministic thin SVD in double (divide and conquer, single-threaded);
+// Deterministic thin SVD in double (LAPACK's dgesdd from OpenBLAS, single-threaded);
 // each left singular vector's largest-magnitude entry made positive (v flipped with it).
 ThinSvd thin_svd(const Eigen::MatrixXd& x);
 // The thin SVD of a matrix given as factors, B A (B: m x k, A: k x n, k <= min(m, n)): its k
