@@ -48,6 +48,11 @@ if(PWMERGE_SANITIZE)
   # invalid vptr, with ASan seeing no bad access there; not a pwmerge frame, and not fixable here.
   add_compile_options(-fsanitize=address,undefined -fno-sanitize=vptr -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined -fno-sanitize=vptr)
+  # Not position-independent: the instrumented binaries carry 1.6 million relative relocations
+  # (each sanitizer check site's data points at its source location and types); applying them
+  # took 0.15 s of each process start (`pwmerge --version`: 0.36 s -> 0.21 s), and the test
+  # suite starts pwmerge hundreds of times.
+  add_link_options($<$<STREQUAL:$<TARGET_PROPERTY:TYPE>,EXECUTABLE>:-no-pie>)
 endif()
 
 # Flags shared by pwmerge's own targets.

@@ -11,6 +11,10 @@ ctest --test-dir "$root/build" --output-on-failure -j"$(nproc)"
 cmake -S "$root" -B "$root/build-sanitize" -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g1" \
       -DPWMERGE_SANITIZE=ON -DPWMERGE_BENCH=OFF
 cmake --build "$root/build-sanitize" -j"$(nproc)"
+# OpenBLAS at one thread from the start: pwmerge pins it so itself before its first product (the
+# Release run above tests that outputs do not depend on it), and otherwise OpenBLAS's idle pool
+# spins beside every one of the hundreds of instrumented processes, on CI's two cores.
+OPENBLAS_NUM_THREADS=1 \
 ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:strict_string_checks=1 \
 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
   ctest --test-dir "$root/build-sanitize" --output-on-failure -j"$(nproc)"
