@@ -143,6 +143,9 @@ void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required) {
       ->capture_default_str();
   cmd->add_option("--out-rank", args.out_rank, "Adapter output: truncate each module to this rank by SVD (reports dropped energy)");
   cmd->add_flag("--force", args.force, "Replace an existing output folder");
+  cmd->add_option("--hash-cache", args.hash_cache,
+                  "Folder of input digests: an input whose device, inode, size, mtime and ctime are recorded there is not read again "
+                  "for its sha256 (the manifest lists those inputs; outputs are always hashed)");
 }
 
 CompileOptions compile_options_from(const OutputArgs& args, bool have_base) {
@@ -153,6 +156,7 @@ CompileOptions compile_options_from(const OutputArgs& args, bool have_base) {
   options.force = args.force;
   options.threads = args.threads;
   if (args.out_rank > 0) options.out_rank = args.out_rank;
+  options.hash_cache = args.hash_cache;
   std::string error;
   if (!options.is_valid(have_base, &error)) throw UsageError(error);
   std::error_code ec;

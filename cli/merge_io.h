@@ -84,9 +84,11 @@ struct OutputArgs {
   unsigned threads = 0;
   std::int64_t out_rank = 0;
   bool force = false;
+  std::string hash_cache;
 };
 
-// Registers --out (required when `out_required`), --format, --dtype, --threads, --out-rank, --force.
+// Registers --out (required when `out_required`), --format, --dtype, --threads, --out-rank, --force,
+// --hash-cache.
 void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required);
 
 // Validated compile options; refuses an existing destination before any expensive work

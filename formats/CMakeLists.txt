@@ -12,6 +12,7 @@ add_library(pwmerge_formats
   src/gr00t_metadata.cpp
   src/context_file.cpp
   src/sha256.cpp
+  src/hash_cache.cpp
   src/calibration.cpp
   src/folder.cpp
   src/cancel.cpp

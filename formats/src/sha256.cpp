@@ -9,6 +9,7 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include "sha256_fd.h"
 #include "unique_fd.h"
 
 #include <openssl/evp.h>
@@ -52,23 +53,31 @@ std::string sha256_hex(std::span<const std::byte> bytes) {
   return h.hex_digest();
 }
 
-std::string sha256_file(const std::string& path) {
+namespace detail {
+
+std::string sha256_fd(int fd, const std::string& path) {
   // Plain reads through one buffer rather than a mapping: hashing a multi-GB checkpoint must
   // not grow the resident set.
-  const detail::UniqueFd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
-  if (fd.fd < 0) throw_error(ErrorCategory::kIo, path, std::string("cannot open for reading: ") + std::strerror(errno));
-  ::posix_fadvise(fd.fd, 0, 0, POSIX_FADV_SEQUENTIAL);
+  ::posix_fadvise(fd, 0, 0, POSIX_FADV_SEQUENTIAL);
   std::vector<std::byte> buffer(4 << 20);
   Sha256 h;
   for (;;) {
     throw_if_cancelled();
-    const ssize_t n = ::read(fd.fd, buffer.data(), buffer.size());
+    const ssize_t n = ::read(fd, buffer.data(), buffer.size());
     if (n < 0 && errno == EINTR) continue;
     if (n < 0) throw_error(ErrorCategory::kIo, path, std::string("read failed: ") + std::strerror(errno));
     if (n == 0) break;
     h.update(std::span<const std::byte>(buffer.data(), static_cast<std::size_t>(n)));
   }
   return h.hex_digest();
+}
+
+}  // namespace detail
+
+std::string sha256_file(const std::string& path) {
+  const detail::UniqueFd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
+  if (fd.fd < 0) throw_error(ErrorCategory::kIo, path, std::string("cannot open for reading: ") + std::strerror(errno));
+  return detail::sha256_fd(fd.fd, path);
 }
 
 }  // namespace pwmerge

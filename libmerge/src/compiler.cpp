@@ -4,6 +4,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/formats/folder.h>
 #include <pwmerge/formats/gr00t_metadata.h>
+#include <pwmerge/formats/hash_cache.h>
 #include <pwmerge/formats/limits.h>
 #include <pwmerge/formats/output.h>
 #include <pwmerge/formats/safetensors_writer.h>
@@ -96,6 +97,24 @@ struct ModuleResult {
   ModuleReport report;
 };
 
+// Writing the digest cache must not change an input, and the output replaces its folder whole.
+void require_cache_outside(const std::string& cache, const std::string& out_dir, const CompileRequest& request) {
+  std::vector<std::string> folders = request.other_inputs;
+  if (request.base) folders.push_back(request.base->folder());
+  for (const auto& e : request.bank->experts()) folders.push_back(e.folder());
+  folders.push_back(out_dir);
+  std::error_code ec;
+  const fs::path at = fs::weakly_canonical(fs::absolute(cache), ec);
+  if (ec) throw_error(ErrorCategory::kIo, cache, "cannot resolve the digest cache path: " + ec.message());
+  for (const auto& folder : folders) {
+    const fs::path f = fs::weakly_canonical(fs::absolute(folder), ec);
+    if (ec) continue;
+    const fs::path rel = at.lexically_relative(f);
+    if (!rel.empty() && *rel.begin() != "..")
+      throw_error(ErrorCategory::kUsage, cache, "the digest cache lies inside " + folder + "; keep it outside the inputs and the output");
+  }
+}
+
 class Compilation {
  public:
   Compilation(const CompileRequest& request, const CompileOptions& options, const ProgressCallback& progress)
@@ -105,6 +124,10 @@ class Compilation {
     for (const auto& m : request.bank->modules()) by_tensor_.emplace(m.base_tensor, &m);
     if (request.base) base_files_ = regular_files_below(request.base->folder());  // listed once per run
     frozen_files_ = choose_frozen_files(request.profile, request.base ? &request.base->folder() : nullptr, request.bank->expert_pointers());
+    if (!options.hash_cache.empty()) {
+      require_cache_outside(options.hash_cache, options.out_dir, request);
+      hash_cache_.emplace(options.hash_cache);
+    }
     // A sweep holds one result per value for every module in flight: keep fewer in flight.
     // Dense m x n updates (weight-space merges): one per worker.
     window_ = request.merge->dense_updates()  ? pool_.size()
@@ -450,30 +473,33 @@ class Compilation {
     std::optional<std::vector<FileRecord>> base;
     std::vector<ExpertInputRecord> experts;
     std::unordered_map<std::string, std::string> digests;  // absolute path -> sha256
+    std::vector<std::string> from_cache;                    // Manifest::digests_from_cache
   };
   // Reads only the inputs (never digests_ or the pool, which the writer uses meanwhile).
   HashedInputs hash_inputs() const {
     HashedInputs out;
-    auto hash_listed = [&out](const std::string& folder, const std::vector<std::string>& relative) {
+    // `label`: how the manifest names the folder in digests_from_cache ("base", "experts/NAME").
+    auto hash_listed = [this, &out](const std::string& folder, const std::vector<std::string>& relative, const std::string& label) {
       std::vector<FileRecord> list;
       for (const auto& rel : relative) {
         const fs::path path = fs::path(folder) / rel;
-        const std::string digest = sha256_file(path.string());
-        list.push_back({rel, fs::file_size(path), digest});
-        out.digests[path.string()] = digest;
+        HashCache::Digest digest = hash_cache_ ? hash_cache_->digest(path.string()) : HashCache::Digest{sha256_file(path.string()), false};
+        if (digest.from_cache) out.from_cache.push_back(label + "/" + rel);
+        list.push_back({rel, fs::file_size(path), digest.sha256});
+        out.digests[path.string()] = std::move(digest.sha256);
       }
       return list;
     };
     // The whole base is copied, so all of it is an input; of an expert (often a trainer's run
     // folder, with checkpoints and logs beside the adapter) only the files pwmerge reads.
-    if (request_.base) out.base = hash_listed(request_.base->folder(), base_files_);
+    if (request_.base) out.base = hash_listed(request_.base->folder(), base_files_, "base");
     for (const auto& e : request_.bank->experts()) {
       std::vector<std::string> read = {std::string(kAdapterConfigName), std::string(kAdapterWeightsName)};
       std::error_code ec;
       for (const auto& file : request_.profile.frozen_files)
         if (fs::exists(fs::path(e.folder()) / file, ec)) read.push_back(file);
       std::sort(read.begin(), read.end());
-      out.experts.push_back({e.name(), hash_listed(e.folder(), read)});
+      out.experts.push_back({e.name(), hash_listed(e.folder(), read, "experts/" + e.name())});
     }
     return out;
   }
@@ -492,6 +518,7 @@ class Compilation {
     m.interface = std::move(interface);
     m.base_files = inputs.base;
     m.experts = inputs.experts;
+    m.digests_from_cache = inputs.from_cache;
     m.modules = report_.modules;
     m.out_rank = options_.out_rank;  // verify --recompute needs it
     if (request_.recipe_point) {
@@ -517,6 +544,7 @@ class Compilation {
   mutable detail::MemoryBudget budget_{options_.memory_budget};
   std::size_t done_modules_ = 0;
   std::optional<std::vector<FrozenDigest>> base_frozen_digests_;
+  std::optional<HashCache> hash_cache_;  // of the inputs' digests, when asked for
   std::vector<FrozenFileChoice> frozen_files_;
   std::vector<std::string> base_files_;  // the base folder's files, relative names
   std::unordered_map<std::string, std::string> digests_;  // absolute path -> sha256

@@ -151,6 +151,7 @@ Json Manifest::to_json() const {
   Json experts_json = Json::array();
   for (const auto& e : experts) experts_json.push_back({{"name", e.name}, {"files", files_json(e.files)}});
   inputs["experts"] = experts_json;
+  if (!digests_from_cache.empty()) inputs["digests_from_cache"] = digests_from_cache;
   Json modules_json = Json::array();
   for (const auto& m : modules) {
     Json entry = {{"module", m.module}, {"rank", m.rank}};
@@ -191,6 +192,8 @@ Manifest Manifest::from_json(const InputJson& document, const std::string& sourc
   if (const InputJson* base = in.optional(inputs, "inputs", "base")) m.base_files = in.files(in.at(*base, "inputs.base", "files"), "inputs.base.files");
   for (const auto& e : in.array(in.at(inputs, "inputs", "experts"), "inputs.experts"))
     m.experts.push_back({in.string(e, "inputs.experts[]", "name"), in.files(in.at(e, "inputs.experts[]", "files"), "inputs.experts[].files")});
+  if (const InputJson* cached = in.optional(inputs, "inputs", "digests_from_cache"))
+    m.digests_from_cache = in.strings(*cached, "inputs.digests_from_cache");
   m.outputs = in.files(in.at(document, "", "outputs"), "outputs");
   if (const InputJson* rank = in.optional(document, "", "out_rank")) m.out_rank = static_cast<std::int64_t>(json_uint(*rank, source, "out_rank"));
   if (const InputJson* recipe = in.optional(document, "", "recipe")) m.recipe = Json(in.object(*recipe, "recipe"));

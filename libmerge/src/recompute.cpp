@@ -56,6 +56,9 @@ void recompute_output(const CompileRequest& request, const std::string& merged_f
         InputJson j = read_json_file(file.string());
         j.erase("tool");
         j.erase("recipe");
+        // Where a digest came from is not what it is: the recompute read every input file,
+        // so a recorded digest taken from the digest cache is checked against the file here.
+        if (const auto inputs = j.find("inputs"); inputs != j.end() && inputs->is_object()) inputs->erase("digests_from_cache");
         return j;
       };
       const InputJson recorded = comparable(merged / f), recomputed = comparable(scratch.path / f);

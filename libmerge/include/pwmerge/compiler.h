@@ -63,6 +63,9 @@ struct CompileOptions {
   // dense weight-space merges, at the cost of running fewer such modules in parallel; 0 runs
   // one module at a time.
   std::uint64_t memory_budget = std::uint64_t{1} << 30;
+  // A folder of input digests (formats/hash_cache.h), kept outside the inputs and the output;
+  // empty: every input is read for its digest. Outputs never go through it.
+  std::string hash_cache;
 
   bool is_valid(bool have_base, std::string* error) const;
   unsigned resolved_threads() const;

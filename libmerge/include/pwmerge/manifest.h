@@ -12,6 +12,7 @@
 //                  "verified": bool, "problems": [...]}   (no frozen_* lists for the empty profile;
 //                                                         problems only when there are some)
 //    "inputs":    {"base": {"files": [F]}, "experts": [{"name", "files": [F]}]}   (no base: adapters alone)
+//                 + "digests_from_cache": ["base/FILE" | "experts/NAME/FILE"]   (only when any)
 //    "outputs":   [F],   F = {"path", "bytes", "sha256"}, paths relative to their folder
 //    "modules":   [{"module", "rank", "dropped_energy_fraction", "diagnostics"}]
 //    "out_rank":  N,     (adapter output truncated to N only; then every module has its dropped energy)
@@ -89,6 +90,9 @@ struct Manifest {
   InterfaceRecord interface;
   std::optional<std::vector<FileRecord>> base_files;  // none: merged from adapters alone
   std::vector<ExpertInputRecord> experts;
+  // Inputs whose digest came from the digest cache (CompileOptions::hash_cache), as "base/FILE"
+  // or "experts/NAME/FILE"; the rest were read.
+  std::vector<std::string> digests_from_cache;
   std::vector<FileRecord> outputs;   // every file of the output but pwmerge.json, path order
   std::vector<ModuleReport> modules; // module name order
   std::optional<std::int64_t> out_rank;

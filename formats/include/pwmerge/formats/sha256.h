@@ -24,7 +24,7 @@ class Sha256 {
 };
 
 std::string sha256_hex(std::span<const std::byte> bytes);
-// Digest of a whole file, read through a read-only memory map.
+// Digest of a whole file, opened read-only and read through one buffer (no mapping).
 std::string sha256_file(const std::string& path);
 
 }  // namespace pwmerge
