@@ -1,11 +1,11 @@
 // Routing latency at the paper's shape: K rank-8 experts adapting the 8 cross-attention key
 // projections of GR00T N1.5 (transformer_blocks.{0,2,..,14}.attn1.to_k, 1536 x 2048), one
 // shared 2048-wide context of 300 valid tokens (padded to 320). Timed: Router::route on one
-// thread, from the loaded bank (factors cached by Router::build) to the decision; the context
+// and on two threads (the decision's products shared), from the loaded bank (factors cached by Router::build) to the decision; the context
 // is already in memory, so no file I/O is timed. Reported per K: p50 / p95 per decision.
 //
-//   pwmerge_route_bench                                     K = 1, 2, 4, 8, 12, 18, 64, 256
-//   pwmerge_route_bench --benchmark_filter='Route/18'       the paper's bank
+//   pwmerge_route_bench                                     K = 1, 2, 4, 8, 12, 18, 64, 256; 1 and 2 threads
+//   pwmerge_route_bench --benchmark_filter='K:18/'          the paper's bank
 //
 // The experts are written once per K to a temporary folder (outside the timed loop).
 #include <pwmerge/bank.h>
@@ -99,7 +99,7 @@ void BM_Route(benchmark::State& state) {
   std::vector<double> ms;
   for (auto _ : state) {
     const auto start = std::chrono::steady_clock::now();
-    pwmerge::RoutingDecision d = router.route(context);
+    pwmerge::RoutingDecision d = router.route(context, static_cast<unsigned>(state.range(1)));
     benchmark::DoNotOptimize(d);
     ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count());
   }
@@ -111,7 +111,7 @@ void BM_Route(benchmark::State& state) {
   state.counters["GFLOP"] = 2.0 * static_cast<double>(experts * kRank * kWidth * kValid) * 8 / 1e9;
   fs::remove_all(dir);
 }
-BENCHMARK(BM_Route)->ArgName("K")->Arg(1)->Arg(2)->Arg(4)->Arg(8)->Arg(12)->Arg(18)->Arg(64)->Arg(256)->Unit(benchmark::kMillisecond)
+BENCHMARK(BM_Route)->ArgNames({"K", "threads"})->ArgsProduct({{1, 2, 4, 8, 12, 18, 64, 256}, {1, 2}})->Unit(benchmark::kMillisecond)
     ->MinTime(1.0);
 
 }  // namespace

@@ -4,6 +4,7 @@
 #include "router_args.h"
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/limits.h>
 #include <pwmerge/formats/output.h>
 #include <pwmerge/lcm_log.h>
 #include <pwmerge/lcm_url.h>
@@ -24,6 +25,7 @@ struct ServeArgs {
   ServiceChannels channels;
   std::uint64_t max_messages = 0;
   double idle_timeout_s = 0;
+  unsigned threads = 1;
 };
 
 // How often the loop wakes to look at the interrupt flag and the idle clock.
@@ -73,7 +75,7 @@ int serve(const BankArgs& bank_args, const RouterArgs& router_args, const ServeA
   if (in_url.replay()) check_lcm_log(in_url.address);
   const BankInputs inputs = open_bank_inputs(bank_args);
   const Router router = Router::build(*inputs.bank, options);
-  RoutingService service(router, expert_names(*inputs.bank));
+  RoutingService service(router, expert_names(*inputs.bank), args.threads);
 
   const std::unique_ptr<lcm::LCM> in = open_lcm(in_url);
   // One LCM object when both URLs are the same: memq queues are per object.
@@ -127,6 +129,9 @@ Command add_serve(CLI::App& app) {
   cmd->add_option("--decision-channel", args->channels.decision, "Channel of pwmerge_lcm.routing_decision_t messages")->capture_default_str();
   cmd->add_option("--max-messages", args->max_messages, "Exit after answering N contexts (0 = no limit)")->capture_default_str();
   cmd->add_option("--idle-timeout", args->idle_timeout_s, "Exit after this many seconds without a message (0 = never)")->capture_default_str();
+  cmd->add_option("--threads", args->threads, "Threads sharing each decision's products (0 = all cores); the decisions do not depend on it")
+      ->check(CLI::Range(0u, limits::max_worker_threads()))
+      ->capture_default_str();
   return {cmd, [=] { return serve(*bank, *router, *args); }};
 }
 

@@ -10,8 +10,10 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <future>
 #include <map>
 #include <numeric>
+#include <thread>
 
 namespace pwmerge {
 namespace {
@@ -264,7 +266,38 @@ std::vector<std::string> Router::layer_names() const {
   return names;
 }
 
-std::vector<std::vector<double>> Router::score(const EpisodeContext& context) const {
+namespace {
+
+// A H in bands of kBandRows rows, each one GEMM, shared by up to `threads` threads. The bands
+// are the same whatever the thread count (a GEMM's rounding may depend on its shape, so a
+// partition that followed the thread count would not give the same bits).
+// 128 rows: at K = 18 (1152 rows per run of layers) bands of 64, 128 and 192 took 17.9, 16.1
+// and 17.3 ms on one thread and 11.3, 10.7 and 10.6 ms on two (bench/route_bench.cpp).
+constexpr Eigen::Index kBandRows = 128;
+
+Eigen::MatrixXf stacked_products(const Eigen::Ref<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& a,
+                                 const Eigen::MatrixXf& h, unsigned threads) {
+  const Eigen::Index bands = (a.rows() + kBandRows - 1) / kBandRows;
+  Eigen::MatrixXf y(a.rows(), h.cols());
+  const auto band = [&](Eigen::Index i) {
+    const Eigen::Index first = i * kBandRows, count = std::min(kBandRows, a.rows() - first);
+    y.middleRows(first, count).noalias() = a.middleRows(first, count) * h;
+  };
+  const auto workers = static_cast<Eigen::Index>(std::min<std::size_t>(std::max(1u, threads), static_cast<std::size_t>(bands)));
+  std::vector<std::future<void>> running;
+  for (Eigen::Index w = 1; w < workers; ++w)
+    running.push_back(std::async(std::launch::async, [&, w] {
+      for (Eigen::Index i = w; i < bands; i += workers) band(i);
+    }));
+  for (Eigen::Index i = 0; i < bands; i += workers) band(i);
+  for (auto& r : running) r.get();
+  return y;
+}
+
+}  // namespace
+
+std::vector<std::vector<double>> Router::score(const EpisodeContext& context, unsigned threads) const {
+  if (threads == 0) threads = std::max(1u, std::thread::hardware_concurrency());
   if (!context.mask.empty() && context.mask.size() != context.tokens)
     throw_error(ErrorCategory::kShape, "", "context mask has " + std::to_string(context.mask.size()) + " entries for " +
                                                std::to_string(context.tokens) + " tokens");
@@ -293,7 +326,7 @@ std::vector<std::vector<double>> Router::score(const EpisodeContext& context) co
     const ValidTokens& tokens = it->second;
     const ScoredModule& tail = modules_[end - 1].back();
     const Eigen::Index rows = tail.first_row + tail.offsets.back() - head.first_row;
-    const Eigen::MatrixXf y = stacks_[head.stack].a.middleRows(head.first_row, rows) * tokens.h;  // A_t h, every expert and token
+    const Eigen::MatrixXf y = stacked_products(stacks_[head.stack].a.middleRows(head.first_row, rows), tokens.h, threads);  // A_t h
     for (std::size_t l = first; l < end; ++l)
       for (const ScoredModule& m : modules_[l])
         for (std::size_t t = 0; t < experts_; ++t) {
@@ -315,10 +348,12 @@ std::vector<RoutingDecision> route_episodes(const Router& router, const ContextF
     if (e >= file.episodes())
       throw_error(ErrorCategory::kUsage, file.path(), "episode " + std::to_string(e) + " does not exist: the file holds " +
                                                           std::to_string(file.episodes()) + " episodes");
+  // One episode: its decision takes every thread; several: one thread per decision.
+  const unsigned per_decision = episodes.size() == 1 ? threads : 1;
   const auto route_one = [&](std::uint64_t e) {
     throw_if_cancelled();
     try {
-      return router.route(file.episode(e));
+      return router.route(file.episode(e), per_decision);
     } catch (const Error& error) {
       throw Error(error.category(), file.path(), error.tensor(), error.offset(), "episode " + std::to_string(e) + ": " + error.detail());
     }

@@ -30,8 +30,8 @@ bool ServiceChannels::is_valid(std::string* error) const {
   return true;
 }
 
-RoutingService::RoutingService(const Router& router, std::vector<std::string> expert_names)
-    : router_(&router), names_(std::move(expert_names)), layers_(router.layer_names()) {
+RoutingService::RoutingService(const Router& router, std::vector<std::string> expert_names, unsigned threads)
+    : router_(&router), names_(std::move(expert_names)), layers_(router.layer_names()), threads_(threads) {
   if (names_.size() != router.experts())
     throw_error(ErrorCategory::kUsage, "", std::to_string(names_.size()) + " expert names for a router over " + std::to_string(router.experts()) + " experts");
 }
@@ -45,7 +45,7 @@ pwmerge_lcm::routing_decision_t RoutingService::answer(const pwmerge_lcm::routin
           throw_error(ErrorCategory::kUsage, "",
                       "context layer " + layer.layer + " is not a scoring layer of this service (it scores " +
                           std::to_string(layers_.size()) + " layers, e.g. " + layers_.front() + ")");
-    return decision_message(message.episode_id, router_->route(context), names_);
+    return decision_message(message.episode_id, router_->route(context, threads_), names_);
   } catch (const std::exception& e) {
     // pwmerge::Error for anything wrong with the message; bad_alloc and the like are
     // answered the same way so that one message cannot stop the service.

@@ -135,6 +135,10 @@ TEST_F(CliRoute, DecisionsDoNotDependOnThreads) {
   ASSERT_EQ(run_cli(route_cmd("--jsonl --threads 1"), &one), 0);
   ASSERT_EQ(run_cli(route_cmd("--jsonl --threads 2"), &two), 0);
   EXPECT_EQ(one, two);
+  // One episode: its decision's products are shared by the threads instead.
+  ASSERT_EQ(run_cli(route_cmd("--jsonl --episode 3 --threads 1"), &one), 0);
+  ASSERT_EQ(run_cli(route_cmd("--jsonl --episode 3 --threads 2"), &two), 0);
+  EXPECT_EQ(one, two);
 }
 
 TEST_F(CliRoute, KOneCheckpointEqualsTheExpertFoldedAlone) {

@@ -422,5 +422,43 @@ TEST_F(RouterScores, RoutedAdapterLeavesOutModulesNoSelectedExpertAdapts) {
   }
 }
 
+// One decision's products split over threads: the same score bits for every thread count, on
+// a bank whose stacked factors (6 experts x rank 16 x 4 layers = 384 rows) split into bands.
+TEST(RouterThreads, ScoresAreTheSameBitsForEveryThreadCount) {
+  TempDir dir;
+  constexpr Eigen::Index width = 96, out = 40, rank = 16;
+  std::vector<PeftAdapter> adapters;
+  std::vector<std::map<std::string, std::pair<Eigen::MatrixXd, Eigen::MatrixXd>>> factors;
+  for (int t = 0; t < 6; ++t) {
+    ExpertSpec e{"e" + std::to_string(t), lora_config(rank, 16, {"to_k"}), {}, {}};
+    for (int block = 0; block < 8; block += 2) {
+      const std::string m = "action_head.model.transformer_blocks." + std::to_string(block) + ".attn1.to_k";
+      const auto seed = static_cast<std::uint64_t>(1000 * t + 10 * block);
+      e.factors[m] = {random_matrix(rank, width, seed), random_matrix(out, rank, seed + 1)};
+    }
+    factors.push_back(e.factors);
+    adapters.push_back(PeftAdapter::open(write_expert(dir / "experts", e)));
+  }
+  const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
+  const Router router = Router::build(bank, RouterOptions{});
+  ASSERT_EQ(router.layers().size(), 4u);
+  const Eigen::MatrixXd tokens = random_matrix(50, width, 77);
+  EpisodeContext context;
+  context.tokens = 50;
+  LayerContext shared{"", static_cast<std::uint64_t>(width), {}};
+  for (Eigen::Index p = 0; p < tokens.rows(); ++p)
+    for (Eigen::Index i = 0; i < width; ++i) shared.values.push_back(static_cast<float>(tokens(p, i)));
+  context.layers.push_back(std::move(shared));
+
+  const auto one = router.score(context, 1);
+  for (const unsigned threads : {2u, 3u, 5u, 0u}) EXPECT_EQ(router.score(context, threads), one) << threads << " threads";
+  // And they are the scores: the dense definition for one expert and layer.
+  const auto& [a, b] = factors[4].at("action_head.model.transformer_blocks.6.attn1.to_k");
+  const Eigen::MatrixXd dw = b.cast<float>().cast<double>() * a.cast<float>().cast<double>();
+  const Eigen::MatrixXd h = tokens.cast<float>().cast<double>().transpose();
+  const double expected = (dw * h).squaredNorm() / (dw.squaredNorm() * h.squaredNorm());
+  EXPECT_NEAR(one[4][3], expected, 1e-5 * expected);
+}
+
 }  // namespace
 }  // namespace pwmerge::test

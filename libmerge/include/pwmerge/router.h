@@ -97,9 +97,12 @@ class Router {
   std::size_t experts() const { return experts_; }
   const RouterOptions& options() const { return options_; }
 
-  // e_{t,l} for one episode's context: [expert][layer].
-  std::vector<std::vector<double>> score(const EpisodeContext& context) const;
-  RoutingDecision route(const EpisodeContext& context) const { return select_experts(score(context), options_.selection); }
+  // e_{t,l} for one episode's context: [expert][layer]. `threads` (0 = all cores) share the
+  // products A h of one decision; the scores are the same bits for every value.
+  std::vector<std::vector<double>> score(const EpisodeContext& context, unsigned threads = 1) const;
+  RoutingDecision route(const EpisodeContext& context, unsigned threads = 1) const {
+    return select_experts(score(context, threads), options_.selection);
+  }
 
  private:
   using FloatRows = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
@@ -128,8 +131,9 @@ class Router {
 };
 
 // Routes the given episodes of a context file (all of them when `episodes` is empty) on
-// `threads` workers (0 = all cores); decision i belongs to episodes[i]. The decisions do not
-// depend on `threads`. An error names the file and the episode.
+// `threads` workers (0 = all cores) over the episodes, or inside the decision when there is one;
+// decision i belongs to episodes[i]. The decisions do not depend on `threads`. An error names
+// the file and the episode.
 std::vector<RoutingDecision> route_episodes(const Router& router, const ContextFile& file, std::vector<std::uint64_t> episodes,
                                             unsigned threads);
 

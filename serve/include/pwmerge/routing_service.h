@@ -37,7 +37,8 @@ struct ServiceChannels {
 class RoutingService {
  public:
   // `router` must outlive the service; `expert_names` (input order) must match its experts.
-  RoutingService(const Router& router, std::vector<std::string> expert_names);
+  // `threads` (0 = all cores) share each decision's products; the decisions do not depend on it.
+  RoutingService(const Router& router, std::vector<std::string> expert_names, unsigned threads = 1);
 
   pwmerge_lcm::routing_decision_t answer(const pwmerge_lcm::routing_context_t& message) const;
   pwmerge_lcm::routing_decision_t answer(const void* data, std::size_t size) const;
@@ -57,6 +58,7 @@ class RoutingService {
   const Router* router_;
   std::vector<std::string> names_;
   std::vector<std::string> layers_;  // the router's scoring layers, for the unknown-layer check
+  unsigned threads_ = 1;
   lcm::LCM* out_ = nullptr;
   std::string decision_channel_;
   std::uint64_t answered_ = 0, failed_ = 0, publish_failures_ = 0;
