@@ -1,10 +1,11 @@
 // Routing latency at the paper's shape: K rank-8 experts adapting the 8 cross-attention key
 // projections of GR00T N1.5 (transformer_blocks.{0,2,..,14}.attn1.to_k, 1536 x 2048), one
 // shared 2048-wide context of 300 valid tokens (padded to 320). Timed: Router::route on one
-// and on two threads (the decision's products shared), from the loaded bank (factors cached by Router::build) to the decision; the context
+// and on two threads (the decision's products shared), with the exact fp32 score and the bf16
+// one (AVX512-BF16; skipped where the CPU lacks it), from the loaded bank (factors cached by Router::build) to the decision; the context
 // is already in memory, so no file I/O is timed. Reported per K: p50 / p95 per decision.
 //
-//   pwmerge_route_bench                                     K = 1, 2, 4, 8, 12, 18, 64, 256; 1 and 2 threads
+//   pwmerge_route_bench                                     K = 1, 2, 4, 8, 12, 18, 64, 256; 1 and 2 threads; f32, bf16
 //   pwmerge_route_bench --benchmark_filter='K:18/'          the paper's bank
 //
 // The experts are written once per K to a temporary folder (outside the timed loop).
@@ -93,6 +94,12 @@ void BM_Route(benchmark::State& state) {
   const pwmerge::ExpertBank bank = pwmerge::ExpertBank::build(std::move(adapters), nullptr);
   pwmerge::RouterOptions options;
   options.selection = *pwmerge::Selection::parse(experts >= 2 ? "adaptive" : "top1");
+  options.precision = state.range(2) ? pwmerge::ScorePrecision::kBf16 : pwmerge::ScorePrecision::kF32;
+  std::string why;
+  if (!options.is_valid(experts, &why)) {
+    state.SkipWithError(why.c_str());
+    return;
+  }
   const pwmerge::Router router = pwmerge::Router::build(bank, options);
   const pwmerge::EpisodeContext context = make_context();
 
@@ -111,7 +118,7 @@ void BM_Route(benchmark::State& state) {
   state.counters["GFLOP"] = 2.0 * static_cast<double>(experts * kRank * kWidth * kValid) * 8 / 1e9;
   fs::remove_all(dir);
 }
-BENCHMARK(BM_Route)->ArgNames({"K", "threads"})->ArgsProduct({{1, 2, 4, 8, 12, 18, 64, 256}, {1, 2}})->Unit(benchmark::kMillisecond)
+BENCHMARK(BM_Route)->ArgNames({"K", "threads", "bf16"})->ArgsProduct({{1, 2, 4, 8, 12, 18, 64, 256}, {1, 2}, {0, 1}})->Unit(benchmark::kMillisecond)
     ->MinTime(1.0);
 
 }  // namespace

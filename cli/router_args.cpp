@@ -15,6 +15,8 @@ void add_router_options(CLI::App* cmd, RouterArgs& args) {
       ->check(CLI::IsMember(find_merge_parameter("score")->choices))->capture_default_str();
   cmd->add_option("--proj", args.proj, parameter_help("proj"))
       ->check(CLI::IsMember(find_merge_parameter("proj")->choices))->capture_default_str();
+  cmd->add_option("--score-precision", args.score_precision, parameter_help("score_precision"))
+      ->check(CLI::IsMember(find_merge_parameter("score_precision")->choices))->capture_default_str();
 }
 
 RouterOptions router_options_from(const RouterArgs& args) {
@@ -25,6 +27,7 @@ RouterOptions router_options_from(const RouterArgs& args) {
   options.layers = args.layers;
   options.score = args.score == "raw" ? ScoreKind::kRaw : ScoreKind::kNormalized;
   options.projection = args.proj == "v" ? ScoreProjection::kValue : args.proj == "kv" ? ScoreProjection::kKeyValue : ScoreProjection::kKey;
+  options.precision = args.score_precision == "bf16" ? ScorePrecision::kBf16 : ScorePrecision::kF32;
   return options;
 }
 

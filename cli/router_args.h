@@ -17,9 +17,10 @@ struct RouterArgs {
   std::string layers = kDefaultScoringLayers;
   std::string score = "normalized";
   std::string proj = "k";
+  std::string score_precision = "f32";
 };
 
-// Registers --select, --layers, --score, --proj.
+// Registers --select, --layers, --score, --proj, --score-precision.
 void add_router_options(CLI::App* cmd, RouterArgs& args);
 
 // UsageError naming the flag for a --select that Selection::parse refuses; the check of k

@@ -82,6 +82,9 @@ std::vector<ParameterInfo> build_parameters() {
       other("layers", Type::kText, kDefaultScoringLayers, "Scoring layers: a regex matched against whole module names"),
       choice("score", {"normalized", "raw"}, "normalized: ||dW H||^2 / (||dW||^2 ||H||^2); raw: ||dW H||^2"),
       choice("proj", {"k", "v", "kv"}, "Scored projection beside each scoring layer: k (key), v (value) or kv (both, added per layer)"),
+      choice("score_precision", {"f32", "bf16"},
+             "f32: exact fp32 products; bf16: context and factors rounded to bf16, products summed in fp32 by AVX512-BF16 "
+             "(about twice the rate, on CPUs that have it; close scores may then rank otherwise)"),
   };
 }
 
@@ -157,7 +160,7 @@ std::vector<MethodInfo> build_methods() {
   routed.name = "context-guided";
   routed.summary = "route from the initial context: score each expert, keep a sparse set, merge it weighted";
   routed.command = "route";
-  routed.parameters = {"select", "layers", "score", "proj"};
+  routed.parameters = {"select", "layers", "score", "proj", "score_precision"};
   routed.spaces = {"core"};
   routed.linear = true;
   routed.needs_context = true;

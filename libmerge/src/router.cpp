@@ -4,6 +4,8 @@
 #include <pwmerge/error.h>
 #include <pwmerge/formats/pattern.h>
 
+#include "bf16_products.h"
+#include "finite.h"
 #include "gemm.h"
 #include "thread_pool.h"
 
@@ -64,14 +66,15 @@ ValidTokens valid_tokens(const LayerContext& context, std::uint64_t tokens, cons
     for (Eigen::Index p = 0; p < all.cols(); ++p)
       if (mask[static_cast<std::size_t>(p)] != 0) out.h.col(at++) = all.col(p);
   }
-  for (Eigen::Index p = 0; p < out.h.cols(); ++p)
-    for (Eigen::Index i = 0; i < width; ++i) {
-      const float v = out.h(i, p);
-      if (!std::isfinite(v))
-        throw_error(ErrorCategory::kNumeric, "", "context for scoring layer " + layer + " holds a non-finite value at valid token " +
-                                                     std::to_string(p) + ", element " + std::to_string(i));
-      out.norm2 += static_cast<double>(v) * static_cast<double>(v);
-    }
+  if (!detail::all_finite(std::span<const float>(out.h.data(), static_cast<std::size_t>(out.h.size()))))
+    for (Eigen::Index p = 0; p < out.h.cols(); ++p)
+      for (Eigen::Index i = 0; i < width; ++i)
+        if (!std::isfinite(out.h(i, p)))
+          throw_error(ErrorCategory::kNumeric, "", "context for scoring layer " + layer + " holds a non-finite value at valid token " +
+                                                       std::to_string(p) + ", element " + std::to_string(i));
+  // Vectorised (several partial sums in a fixed order: the same bits every time); a single
+  // running sum was a third of a bf16 decision.
+  out.norm2 = out.h.cast<double>().squaredNorm();
   if (out.norm2 == 0.0)
     throw_error(ErrorCategory::kNumeric, "", "context for scoring layer " + layer + " has no valid nonzero token (" +
                                                  std::to_string(out.h.cols()) + " valid tokens): its score would be 0/0");
@@ -102,16 +105,20 @@ bool RouterOptions::is_valid(std::size_t expert_count, std::string* error) const
     return false;
   };
   if (layers.empty()) return fail("--layers is empty: give a regular expression over module names");
+  if (precision == ScorePrecision::kBf16 && !detail::cpu_has_avx512_bf16())
+    return fail("--score-precision bf16 needs a CPU with AVX512-BF16, and this one has none; use f32");
   if (!selection.adaptive && (selection.k == 0 || selection.k > expert_count))
     return fail("--select " + selection.name() + " needs 1 <= k <= the number of experts (" + std::to_string(expert_count) + ")");
   return true;
 }
 
 Json RouterOptions::to_json() const {
-  return {{"layers", layers},
+  Json j = {{"layers", layers},
           {"score", score == ScoreKind::kNormalized ? "normalized" : "raw"},
           {"proj", projection_name(projection)},
           {"select", selection.name()}};
+  if (precision == ScorePrecision::kBf16) j["precision"] = "bf16";  // absent: f32, as before the option
+  return j;
 }
 
 std::vector<double> RoutingDecision::coefficients() const {
@@ -206,7 +213,7 @@ Router Router::build(const ExpertBank& bank, const RouterOptions& options) {
   const auto stack_of = [&router](std::uint64_t width) {
     for (std::size_t i = 0; i < router.stacks_.size(); ++i)
       if (router.stacks_[i].width == width) return i;
-    router.stacks_.push_back({width, FloatRows(0, static_cast<Eigen::Index>(width))});
+    router.stacks_.push_back({width, FloatRows(0, static_cast<Eigen::Index>(width)), {}});
     return router.stacks_.size() - 1;
   };
   for (const auto& m : bank.modules()) {
@@ -257,6 +264,8 @@ Router Router::build(const ExpertBank& bank, const RouterOptions& options) {
     router.modules_.push_back(std::move(scored));
   }
   if (router.layers_.empty()) throw_error(ErrorCategory::kUsage, "", "--layers " + options.layers + " matches no adapted module");
+  if (options.precision == ScorePrecision::kBf16)
+    for (Stack& stack : router.stacks_) stack.a_bf16 = detail::to_bf16_rows(stack.a);
   return router;
 }
 
@@ -275,14 +284,9 @@ namespace {
 // and 17.3 ms on one thread and 11.3, 10.7 and 10.6 ms on two (bench/route_bench.cpp).
 constexpr Eigen::Index kBandRows = 128;
 
-Eigen::MatrixXf stacked_products(const Eigen::Ref<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& a,
-                                 const Eigen::MatrixXf& h, unsigned threads) {
-  const Eigen::Index bands = (a.rows() + kBandRows - 1) / kBandRows;
-  Eigen::MatrixXf y(a.rows(), h.cols());
-  const auto band = [&](Eigen::Index i) {
-    const Eigen::Index first = i * kBandRows, count = std::min(kBandRows, a.rows() - first);
-    y.middleRows(first, count).noalias() = a.middleRows(first, count) * h;
-  };
+// Runs band(i) for every band i on up to `threads` threads, band i on thread i mod threads.
+template <typename Band>
+void for_each_band(Eigen::Index bands, unsigned threads, const Band& band) {
   const auto workers = static_cast<Eigen::Index>(std::min<std::size_t>(std::max(1u, threads), static_cast<std::size_t>(bands)));
   std::vector<std::future<void>> running;
   for (Eigen::Index w = 1; w < workers; ++w)
@@ -291,6 +295,28 @@ Eigen::MatrixXf stacked_products(const Eigen::Ref<const Eigen::Matrix<float, Eig
     }));
   for (Eigen::Index i = 0; i < bands; i += workers) band(i);
   for (auto& r : running) r.get();
+}
+
+Eigen::MatrixXf stacked_products(const Eigen::Ref<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& a,
+                                 const Eigen::MatrixXf& h, unsigned threads) {
+  Eigen::MatrixXf y(a.rows(), h.cols());
+  for_each_band((a.rows() + kBandRows - 1) / kBandRows, threads, [&](Eigen::Index i) {
+    const Eigen::Index first = i * kBandRows, count = std::min(kBandRows, a.rows() - first);
+    y.middleRows(first, count).noalias() = a.middleRows(first, count) * h;
+  });
+  return y;
+}
+
+// The same products from bf16 rows (to_bf16_rows of the whole stack, from row `first_row`).
+Eigen::MatrixXf stacked_products_bf16(const std::vector<std::uint16_t>& a_bf16, Eigen::Index width, Eigen::Index first_row, Eigen::Index rows,
+                                      const Eigen::MatrixXf& h, unsigned threads) {
+  const detail::Bf16Tokens tokens = detail::to_bf16_tokens(h);
+  const Eigen::Index stride = detail::bf16_padded_width(width);
+  Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> y(rows, h.cols());
+  for_each_band((rows + kBandRows - 1) / kBandRows, threads, [&](Eigen::Index i) {
+    const Eigen::Index first = i * kBandRows, count = std::min(kBandRows, rows - first);
+    detail::bf16_products(a_bf16.data() + (first_row + first) * stride, count, tokens, y.data() + first * h.cols());
+  });
   return y;
 }
 
@@ -326,15 +352,27 @@ std::vector<std::vector<double>> Router::score(const EpisodeContext& context, un
     const ValidTokens& tokens = it->second;
     const ScoredModule& tail = modules_[end - 1].back();
     const Eigen::Index rows = tail.first_row + tail.offsets.back() - head.first_row;
-    const Eigen::MatrixXf y = stacked_products(stacks_[head.stack].a.middleRows(head.first_row, rows), tokens.h, threads);  // A_t h
+    const Stack& stack = stacks_[head.stack];
+    const Eigen::MatrixXf y = options_.precision == ScorePrecision::kBf16  // A_t h, every expert and token
+                                  ? stacked_products_bf16(stack.a_bf16, stack.a.cols(), head.first_row, rows, tokens.h, threads)
+                                  : stacked_products(stack.a.middleRows(head.first_row, rows), tokens.h, threads);
+    // Each scored module's responses on the threads too; added into e in module order after.
+    std::vector<std::pair<std::size_t, const ScoredModule*>> scored;  // (layer, module)
     for (std::size_t l = first; l < end; ++l)
-      for (const ScoredModule& m : modules_[l])
-        for (std::size_t t = 0; t < experts_; ++t) {
-          const Eigen::MatrixXd yt =
-              y.middleRows(m.first_row - head.first_row + m.offsets[t], m.offsets[t + 1] - m.offsets[t]).cast<double>();
-          const double response = (m.btb[t] * yt).cwiseProduct(yt).sum();  // sum_p (A h_p)^T B^T B (A h_p)
-          e[t][l] += options_.score == ScoreKind::kNormalized ? response / (m.norm2[t] * tokens.norm2) : response;
-        }
+      for (const ScoredModule& m : modules_[l]) scored.emplace_back(l, &m);
+    std::vector<std::vector<double>> responses(scored.size(), std::vector<double>(experts_));
+    for_each_band(static_cast<Eigen::Index>(scored.size()), threads, [&](Eigen::Index i) {
+      const ScoredModule& m = *scored[static_cast<std::size_t>(i)].second;
+      for (std::size_t t = 0; t < experts_; ++t) {
+        const Eigen::MatrixXd yt = y.middleRows(m.first_row - head.first_row + m.offsets[t], m.offsets[t + 1] - m.offsets[t]).cast<double>();
+        responses[static_cast<std::size_t>(i)][t] = (m.btb[t] * yt).cwiseProduct(yt).sum();  // sum_p (A h_p)^T B^T B (A h_p)
+      }
+    });
+    for (std::size_t i = 0; i < scored.size(); ++i) {
+      const auto& [l, m] = scored[i];
+      for (std::size_t t = 0; t < experts_; ++t)
+        e[t][l] += options_.score == ScoreKind::kNormalized ? responses[i][t] / (m->norm2[t] * tokens.norm2) : responses[i][t];
+    }
     first = end;
   }
   return e;

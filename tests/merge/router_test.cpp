@@ -3,13 +3,18 @@
 // invariances, padding, projections, refusals, and the routed update.
 #include "merge/bank_fixture.h"
 
+#include "bf16_products.h"
+
 #include <pwmerge/compiler.h>
 #include <pwmerge/error.h>
 #include <pwmerge/router.h>
 
 #include <gtest/gtest.h>
 
+#include <bit>
 #include <cmath>
+#include <functional>
+#include <memory>
 #include <random>
 
 namespace pwmerge::test {
@@ -422,42 +427,89 @@ TEST_F(RouterScores, RoutedAdapterLeavesOutModulesNoSelectedExpertAdapts) {
   }
 }
 
-// One decision's products split over threads: the same score bits for every thread count, on
-// a bank whose stacked factors (6 experts x rank 16 x 4 layers = 384 rows) split into bands.
-TEST(RouterThreads, ScoresAreTheSameBitsForEveryThreadCount) {
-  TempDir dir;
-  constexpr Eigen::Index width = 96, out = 40, rank = 16;
-  std::vector<PeftAdapter> adapters;
-  std::vector<std::map<std::string, std::pair<Eigen::MatrixXd, Eigen::MatrixXd>>> factors;
-  for (int t = 0; t < 6; ++t) {
-    ExpertSpec e{"e" + std::to_string(t), lora_config(rank, 16, {"to_k"}), {}, {}};
-    for (int block = 0; block < 8; block += 2) {
-      const std::string m = "action_head.model.transformer_blocks." + std::to_string(block) + ".attn1.to_k";
-      const auto seed = static_cast<std::uint64_t>(1000 * t + 10 * block);
-      e.factors[m] = {random_matrix(rank, width, seed), random_matrix(out, rank, seed + 1)};
-    }
-    factors.push_back(e.factors);
-    adapters.push_back(PeftAdapter::open(write_expert(dir / "experts", e)));
-  }
-  const ExpertBank bank = ExpertBank::build(std::move(adapters), nullptr);
-  const Router router = Router::build(bank, RouterOptions{});
-  ASSERT_EQ(router.layers().size(), 4u);
-  const Eigen::MatrixXd tokens = random_matrix(50, width, 77);
-  EpisodeContext context;
-  context.tokens = 50;
-  LayerContext shared{"", static_cast<std::uint64_t>(width), {}};
-  for (Eigen::Index p = 0; p < tokens.rows(); ++p)
-    for (Eigen::Index i = 0; i < width; ++i) shared.values.push_back(static_cast<float>(tokens(p, i)));
-  context.layers.push_back(std::move(shared));
+// A bank whose stacked factors (6 experts x rank 16 x 4 layers = 384 rows) split into bands,
+// 97 wide (odd: the bf16 kernel pads the depth), and a 50-token shared context (not a multiple
+// of the kernel's 32-token blocks).
+class RouterBands : public ::testing::Test {
+ protected:
+  static constexpr Eigen::Index kBandWidth = 97, kBandOut = 40, kBandRank = 16, kTokens = 50;
+  static std::string module(int block) { return "action_head.model.transformer_blocks." + std::to_string(block) + ".attn1.to_k"; }
 
-  const auto one = router.score(context, 1);
-  for (const unsigned threads : {2u, 3u, 5u, 0u}) EXPECT_EQ(router.score(context, threads), one) << threads << " threads";
-  // And they are the scores: the dense definition for one expert and layer.
-  const auto& [a, b] = factors[4].at("action_head.model.transformer_blocks.6.attn1.to_k");
-  const Eigen::MatrixXd dw = b.cast<float>().cast<double>() * a.cast<float>().cast<double>();
-  const Eigen::MatrixXd h = tokens.cast<float>().cast<double>().transpose();
-  const double expected = (dw * h).squaredNorm() / (dw.squaredNorm() * h.squaredNorm());
+  void SetUp() override {
+    std::vector<PeftAdapter> adapters;
+    for (int t = 0; t < 6; ++t) {
+      ExpertSpec e{"e" + std::to_string(t), lora_config(kBandRank, 16, {"to_k"}), {}, {}};
+      for (int block = 0; block < 8; block += 2) {
+        const auto seed = static_cast<std::uint64_t>(1000 * t + 10 * block);
+        e.factors[module(block)] = {random_matrix(kBandRank, kBandWidth, seed), random_matrix(kBandOut, kBandRank, seed + 1)};
+      }
+      factors_.push_back(e.factors);
+      adapters.push_back(PeftAdapter::open(write_expert(dir_ / "experts", e)));
+    }
+    bank_ = std::make_unique<ExpertBank>(ExpertBank::build(std::move(adapters), nullptr));
+    tokens_ = random_matrix(kTokens, kBandWidth, 77);
+    context_.tokens = kTokens;
+    LayerContext shared{"", static_cast<std::uint64_t>(kBandWidth), {}};
+    for (Eigen::Index p = 0; p < tokens_.rows(); ++p)
+      for (Eigen::Index i = 0; i < kBandWidth; ++i) shared.values.push_back(static_cast<float>(tokens_(p, i)));
+    context_.layers.push_back(std::move(shared));
+  }
+
+  // e_{t,l} computed here in double from A and the tokens as `round` gives them.
+  double reference_score(std::size_t expert, int block, const std::function<double(double)>& round) const {
+    const auto& [a, b] = factors_[expert].at(module(block));
+    const Eigen::MatrixXd a32 = f32(a), b32 = f32(b), h32 = f32(tokens_).transpose();
+    const Eigen::MatrixXd y = a32.unaryExpr(round) * h32.unaryExpr(round);
+    const Eigen::MatrixXd dw = b32 * a32;
+    return (b32 * y).squaredNorm() / (dw.squaredNorm() * h32.squaredNorm());
+  }
+
+  TempDir dir_;
+  std::vector<std::map<std::string, std::pair<Eigen::MatrixXd, Eigen::MatrixXd>>> factors_;
+  std::unique_ptr<ExpertBank> bank_;
+  Eigen::MatrixXd tokens_;
+  EpisodeContext context_;
+};
+
+// One decision's products split over threads: the same score bits for every thread count.
+TEST_F(RouterBands, ScoresAreTheSameBitsForEveryThreadCount) {
+  const Router router = Router::build(*bank_, RouterOptions{});
+  ASSERT_EQ(router.layers().size(), 4u);
+  const auto one = router.score(context_, 1);
+  for (const unsigned threads : {2u, 3u, 5u, 0u}) EXPECT_EQ(router.score(context_, threads), one) << threads << " threads";
+  const double expected = reference_score(4, 6, [](double x) { return x; });
   EXPECT_NEAR(one[4][3], expected, 1e-5 * expected);
+}
+
+TEST(Bf16, RoundsToNearestEven) {
+  EXPECT_EQ(detail::to_bf16(1.0f), 0x3f80);
+  EXPECT_EQ(detail::to_bf16(-2.0f), 0xc000);
+  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f808000u)), 0x3f80);  // halfway: to the even 0x3f80
+  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f818000u)), 0x3f82);  // halfway: to the even 0x3f82
+  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f808001u)), 0x3f81);  // above halfway: up
+  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f807fffu)), 0x3f80);  // below halfway: down
+  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x7f7fffffu)), 0x7f80);  // the largest float rounds to infinity
+}
+
+// bf16 scores: the exact double score of the bf16-rounded inputs to fp32 accumulation, within
+// bf16 rounding of the f32 scores, and thread-invariant like them.
+TEST_F(RouterBands, Bf16ScoresAreTheScoresOfTheRoundedInputs) {
+  if (!detail::cpu_has_avx512_bf16()) GTEST_SKIP() << "this CPU has no AVX512-BF16; the bf16 score is refused here (checked below)";
+  RouterOptions options;
+  options.precision = ScorePrecision::kBf16;
+  const Router router = Router::build(*bank_, options);
+  const auto e = router.score(context_, 1);
+  const auto f32_scores = Router::build(*bank_, RouterOptions{}).score(context_, 1);
+  const auto bf16 = [](double x) { return static_cast<double>(std::bit_cast<float>(std::uint32_t{detail::to_bf16(static_cast<float>(x))} << 16)); };
+  for (std::size_t t = 0; t < 6; ++t)
+    for (int l = 0; l < 4; ++l) {
+      const double expected = reference_score(t, 2 * l, bf16);
+      EXPECT_NEAR(e[t][static_cast<std::size_t>(l)], expected, 2e-5 * expected) << t << "," << l;
+      EXPECT_NEAR(e[t][static_cast<std::size_t>(l)], f32_scores[t][static_cast<std::size_t>(l)], 2e-2 * expected) << t << "," << l;
+    }
+  for (const unsigned threads : {2u, 3u}) EXPECT_EQ(router.score(context_, threads), e) << threads << " threads";
+  EXPECT_EQ(options.to_json()["precision"], "bf16");
+  EXPECT_FALSE(RouterOptions{}.to_json().contains("precision")) << "f32 records stay as they were";
 }
 
 }  // namespace

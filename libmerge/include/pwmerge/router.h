@@ -19,6 +19,8 @@
 //    not adapt or adapts with a zero update, and a layer pattern that matches nothing.
 //  * route() refuses, naming the layer, a missing context, a width mismatch, non-finite
 //    values, and a context with no valid nonzero token: an error, never a NaN score.
+//  * precision bf16 on a CPU without AVX512-BF16 is a usage error (is_valid), never a slower
+//    emulation that would give other bits.
 //  * Adaptive selection needs at least two scoring layers (leave-one-out of one layer leaves
 //    nothing); fixed top-k needs k <= the number of experts.
 #pragma once
@@ -38,6 +40,10 @@ namespace pwmerge {
 
 enum class ScoreKind { kNormalized, kRaw };
 enum class ScoreProjection { kKey, kValue, kKeyValue };
+// f32: A and the tokens in fp32, the exact score's arithmetic. bf16: both rounded to bf16 and
+// the products summed in fp32 by AVX512-BF16's dot products (about twice the rate; only on CPUs
+// that have it); a decision can then differ where two experts' scores are within bf16 rounding.
+enum class ScorePrecision { kF32, kBf16 };
 
 // How many experts a decision keeps: adaptive (k*) or a fixed k.
 struct Selection {
@@ -55,6 +61,7 @@ struct RouterOptions {
   std::string layers = kDefaultScoringLayers;  // ECMAScript regex, matched against whole module names
   ScoreKind score = ScoreKind::kNormalized;
   ScoreProjection projection = ScoreProjection::kKey;
+  ScorePrecision precision = ScorePrecision::kF32;
   Selection selection;
 
   bool is_valid(std::size_t expert_count, std::string* error) const;
@@ -121,6 +128,7 @@ class Router {
   struct Stack {
     std::uint64_t width = 0;
     FloatRows a;
+    std::vector<std::uint16_t> a_bf16;  // bf16 precision only: a rounded, in the kernel's layout
   };
   Router() = default;
   std::size_t experts_ = 0;
