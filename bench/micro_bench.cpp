@@ -113,6 +113,22 @@ void BM_TruncateUpdate(benchmark::State& state) {
 }
 BENCHMARK(BM_TruncateUpdate)->Apply(shape_args);
 
+// The thin SVD every factorisation goes through (LAPACK's dgesdd), beside Eigen's BDCSVD, which
+// it replaced (Eigen 3.4.0's misreads exactly rank-deficient matrices): square n x n.
+void BM_ThinSvd(benchmark::State& state) {
+  const Eigen::MatrixXd x = random_matrix(state.range(0), state.range(0), 11);
+  for (auto _ : state) {
+    if (state.range(1) == 0) {
+      pwmerge::ThinSvd svd = pwmerge::thin_svd(x);
+      benchmark::DoNotOptimize(svd.u.data());
+    } else {
+      Eigen::BDCSVD<Eigen::MatrixXd> svd(x, Eigen::ComputeThinU | Eigen::ComputeThinV);
+      benchmark::DoNotOptimize(svd.matrixU().data());
+    }
+  }
+}
+BENCHMARK(BM_ThinSvd)->ArgNames({"n", "eigen_bdcsvd"})->ArgsProduct({{144, 576, 1536}, {0, 1}})->Unit(benchmark::kMillisecond);
+
 // The fold of one 6144 x 1536 module as the compiler does it: float W0 (row-major) += B A with
 // B (m x k) and A (k x n) cast to float. k = 144 (18 experts x rank 8) and k = 8.
 void BM_Fold(benchmark::State& state) {

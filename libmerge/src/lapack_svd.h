@@ -12,8 +12,8 @@
 // entry before an index array in BDCSVD::perturbCol0 when a matrix deflates to exactly repeated
 // zero singular values. A weight-space TSV merge of four rank-8 experts is such a matrix; in a
 // release build that read is undefined behaviour and gave NaN adapter factors. The same shape
-// arises from identical experts on Core Space's Householder route. dgesdd has no such path, and
-// its bidiagonalisation is blocked (level-3 BLAS), so it is also the faster of the two.
+// arises from identical experts on Core Space's Householder route. dgesdd has no such path; its
+// speed is BDCSVD's to within about 20% either way (BM_ThinSvd in bench/micro_bench.cpp).
 #pragma once
 
 #include <pwmerge/nonlinear_operators.h>
