@@ -41,7 +41,7 @@ add_library(pwmerge_merge
   src/verify.cpp
   src/recompute.cpp
   src/router.cpp
-  src/bf16_products.cpp
+  src/score_products.cpp
   src/synth.cpp
   src/synth_calib.cpp
   src/synth_metadata.cpp

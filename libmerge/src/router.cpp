@@ -4,7 +4,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/formats/pattern.h>
 
-#include "bf16_products.h"
+#include "score_products.h"
 #include "finite.h"
 #include "gemm.h"
 #include "thread_pool.h"
@@ -299,8 +299,19 @@ void for_each_band(Eigen::Index bands, unsigned threads, const Band& band) {
 
 Eigen::MatrixXf stacked_products(const Eigen::Ref<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& a,
                                  const Eigen::MatrixXf& h, unsigned threads) {
+  const Eigen::Index bands = (a.rows() + kBandRows - 1) / kBandRows;
+  if (detail::router_uses_own_f32_kernel()) {
+    PWM_ASSERT(a.outerStride() == a.cols());
+    const detail::F32Tokens tokens = detail::to_f32_tokens(h);
+    Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> y(a.rows(), h.cols());
+    for_each_band(bands, threads, [&](Eigen::Index i) {
+      const Eigen::Index first = i * kBandRows, count = std::min(kBandRows, a.rows() - first);
+      detail::f32_products(a.data() + first * a.cols(), count, tokens, y.data() + first * h.cols());
+    });
+    return y;
+  }
   Eigen::MatrixXf y(a.rows(), h.cols());
-  for_each_band((a.rows() + kBandRows - 1) / kBandRows, threads, [&](Eigen::Index i) {
+  for_each_band(bands, threads, [&](Eigen::Index i) {
     const Eigen::Index first = i * kBandRows, count = std::min(kBandRows, a.rows() - first);
     y.middleRows(first, count).noalias() = a.middleRows(first, count) * h;
   });

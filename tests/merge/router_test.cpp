@@ -3,7 +3,7 @@
 // invariances, padding, projections, refusals, and the routed update.
 #include "merge/bank_fixture.h"
 
-#include "bf16_products.h"
+#include "score_products.h"
 
 #include <pwmerge/compiler.h>
 #include <pwmerge/error.h>
@@ -14,6 +14,7 @@
 #include <bit>
 #include <cmath>
 #include <functional>
+#include <iostream>
 #include <memory>
 #include <random>
 
@@ -471,14 +472,36 @@ class RouterBands : public ::testing::Test {
   EpisodeContext context_;
 };
 
-// One decision's products split over threads: the same score bits for every thread count.
+// One decision's products split over threads: the same score bits for every thread count, by
+// pwmerge's AVX-512 kernel (where the CPU has it) and by OpenBLAS, and the same scores by both.
 TEST_F(RouterBands, ScoresAreTheSameBitsForEveryThreadCount) {
+  struct Restore {
+    bool was = detail::router_uses_own_f32_kernel();
+    ~Restore() { detail::set_router_uses_own_f32_kernel_for_testing(was); }
+  } restore;
   const Router router = Router::build(*bank_, RouterOptions{});
   ASSERT_EQ(router.layers().size(), 4u);
-  const auto one = router.score(context_, 1);
-  for (const unsigned threads : {2u, 3u, 5u, 0u}) EXPECT_EQ(router.score(context_, threads), one) << threads << " threads";
-  const double expected = reference_score(4, 6, [](double x) { return x; });
-  EXPECT_NEAR(one[4][3], expected, 1e-5 * expected);
+  std::vector<std::vector<std::vector<double>>> by_path;
+  for (const bool own : {false, true}) {
+    if (own && !detail::cpu_has_avx512f()) {
+      std::cout << "this CPU has no AVX-512F: only the OpenBLAS path is tested\n";
+      continue;
+    }
+    detail::set_router_uses_own_f32_kernel_for_testing(own);
+    ASSERT_EQ(detail::router_uses_own_f32_kernel(), own);
+    const auto one = router.score(context_, 1);
+    for (const unsigned threads : {2u, 3u, 5u, 0u}) EXPECT_EQ(router.score(context_, threads), one) << threads << " threads, own " << own;
+    for (std::size_t t = 0; t < 6; ++t)
+      for (int l = 0; l < 4; ++l) {
+        const double expected = reference_score(t, 2 * l, [](double x) { return x; });
+        EXPECT_NEAR(one[t][static_cast<std::size_t>(l)], expected, 1e-5 * expected) << t << "," << l << ", own " << own;
+      }
+    by_path.push_back(one);
+  }
+  if (by_path.size() == 2) {
+    for (std::size_t t = 0; t < 6; ++t)
+      for (std::size_t l = 0; l < 4; ++l) EXPECT_NEAR(by_path[1][t][l], by_path[0][t][l], 1e-6 * by_path[0][t][l]) << t << "," << l;
+  }
 }
 
 TEST(Bf16, RoundsToNearestEven) {
