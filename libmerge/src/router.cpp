@@ -117,7 +117,7 @@ Json RouterOptions::to_json() const {
           {"score", score == ScoreKind::kNormalized ? "normalized" : "raw"},
           {"proj", projection_name(projection)},
           {"select", selection.name()}};
-  if (precision == ScorePrecision::kBf16) j["precision"] = "bf16";  // absent: f32, as before the option
+  if (precision == ScorePrecision::kBf16) j["score_precision"] = "bf16";  // absent: f32, as before the option
   return j;
 }
 

@@ -162,13 +162,14 @@ bool next_point(std::vector<std::size_t>& at, const std::vector<std::size_t>& si
 }
 
 // A context-guided entry: the router's options and the episode are its axes (select, layers,
-// score, proj, episode, in that order), lambda as for static entries.
+// score, proj, score_precision, episode, in that order), lambda as for static entries.
 void expand_route_entry(const RecipeReader& in, const YAML::Node& entry, std::size_t index, const MethodInfo& method, Recipe& recipe) {
-  const std::vector<std::string> order = {"select", "layers", "score", "proj", "episode"};
+  const std::vector<std::string> order = {"select", "layers", "score", "proj", "score_precision", "episode"};
   std::map<std::string, std::vector<std::string>> axes;  // as text; checked below
   std::vector<double> lambdas = {1.0};
   bool lambda_given = false;
-  for (const auto& [key, value] : in.mapping(entry, "merges[]", {"method", "select", "layers", "score", "proj", "episode", "lambda"})) {
+  for (const auto& [key, value] :
+       in.mapping(entry, "merges[]", {"method", "select", "layers", "score", "proj", "score_precision", "episode", "lambda"})) {
     if (key == "method") continue;
     if (key == "lambda") {
       lambdas = in.axis<double>(value, key, [&](const YAML::Node& n) { return in.number(n, key); });
@@ -180,7 +181,7 @@ void expand_route_entry(const RecipeReader& in, const YAML::Node& entry, std::si
       const std::string text = in.text(n, key);
       if (key == "episode") in.integer(n, key);
       else if (key == "select" && !Selection::parse(text)) in.fail(n, key, "'" + text + "' is not adaptive, top1, top2 or top=N with N >= 1");
-      else if (key == "score" || key == "proj") {
+      else if (key == "score" || key == "proj" || key == "score_precision") {
         const auto& choices = find_merge_parameter(key)->choices;
         if (std::find(choices.begin(), choices.end(), text) == choices.end()) in.fail(n, key, "'" + text + "' is not one of " + find_merge_parameter(key)->range_text());
       }
@@ -207,6 +208,7 @@ void expand_route_entry(const RecipeReader& in, const YAML::Node& entry, std::si
       else if (keys[i] == "layers") route.options.layers = v;
       else if (keys[i] == "score") route.options.score = v == "raw" ? ScoreKind::kRaw : ScoreKind::kNormalized;
       else if (keys[i] == "proj") route.options.projection = v == "v" ? ScoreProjection::kValue : v == "kv" ? ScoreProjection::kKeyValue : ScoreProjection::kKey;
+      else if (keys[i] == "score_precision") route.options.precision = v == "bf16" ? ScorePrecision::kBf16 : ScorePrecision::kF32;
       else route.episode = std::stoull(v);
       unit.name += "-" + keys[i] + "-" + name_piece(v);
     }

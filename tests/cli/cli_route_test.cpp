@@ -141,6 +141,24 @@ TEST_F(CliRoute, DecisionsDoNotDependOnThreads) {
   EXPECT_EQ(one, two);
 }
 
+// --score-precision bf16: recorded, and each score within bf16 rounding of the f32 one (the
+// scores' exact values are RouterBands' test); refused with the reason on a CPU without it.
+TEST_F(CliRoute, Bf16ScoresAreRecordedAndCloseToF32) {
+  std::string out, err;
+  const int code = run_cli(route_cmd("--json --score-precision bf16"), &out, &err);
+  if (code == 2 && err.find("AVX512-BF16") != std::string::npos) GTEST_SKIP() << "this CPU has no AVX512-BF16: " << err;
+  ASSERT_EQ(code, 0) << err;
+  const Json bf16 = parse_json_strict(out, "route --json"), f32 = route_json("");
+  EXPECT_EQ(bf16["router"]["score_precision"], "bf16");
+  EXPECT_FALSE(f32["router"].contains("score_precision"));
+  ASSERT_EQ(bf16["decisions"].size(), f32["decisions"].size());
+  for (std::size_t e = 0; e < f32["decisions"].size(); ++e)
+    for (std::size_t t = 0; t < f32["decisions"][e]["scores"].size(); ++t) {
+      const double want = f32["decisions"][e]["scores"][t].get<double>();
+      EXPECT_NEAR(bf16["decisions"][e]["scores"][t].get<double>(), want, 2e-2 * want) << e << "," << t;
+    }
+}
+
 TEST_F(CliRoute, KOneCheckpointEqualsTheExpertFoldedAlone) {
   // Find an episode routed to a single expert.
   const Json j = route_json("");

@@ -322,6 +322,16 @@ TEST_F(RunRecipe, RouteEntriesMergeAnEpisodesDecisionAsRouteDoes) {
   EXPECT_NE(refusal("run " + file).find("contexts: FILE"), std::string::npos);
   write_file(file, "experts_dir: " + rb + "/experts\ncontexts: " + rb + "/contexts.safetensors\noutput: {dir: out, format: adapter}\nmerges:\n  - {method: route, episode: 6}\n");
   EXPECT_NE(refusal("run --plan " + file).find("episode 6: "), std::string::npos);
+  // score_precision is an axis like the others, its values the registry's.
+  write_file(file, "experts_dir: " + rb + "/experts\ncontexts: " + rb + "/contexts.safetensors\noutput: {dir: out, format: adapter}\n"
+                   "merges:\n  - {method: route, score_precision: [f32, bf16], episode: 0}\n");
+  std::string plan;
+  ASSERT_EQ(run_cli("run --plan " + file, &plan, &err), 0) << err;
+  EXPECT_NE(plan.find("context-guided-score_precision-f32-episode-0"), std::string::npos) << plan;
+  EXPECT_NE(plan.find("context-guided-score_precision-bf16-episode-0"), std::string::npos) << plan;
+  write_file(file, "experts_dir: " + rb + "/experts\ncontexts: " + rb + "/contexts.safetensors\noutput: {dir: out, format: adapter}\n"
+                   "merges:\n  - {method: route, score_precision: half, episode: 0}\n");
+  EXPECT_NE(refusal("run --plan " + file).find("'half' is not one of"), std::string::npos);
 }
 
 TEST_F(RunRecipe, PlanChecksEverythingAndWritesNothing) {

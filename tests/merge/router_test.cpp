@@ -531,8 +531,8 @@ TEST_F(RouterBands, Bf16ScoresAreTheScoresOfTheRoundedInputs) {
       EXPECT_NEAR(e[t][static_cast<std::size_t>(l)], f32_scores[t][static_cast<std::size_t>(l)], 2e-2 * expected) << t << "," << l;
     }
   for (const unsigned threads : {2u, 3u}) EXPECT_EQ(router.score(context_, threads), e) << threads << " threads";
-  EXPECT_EQ(options.to_json()["precision"], "bf16");
-  EXPECT_FALSE(RouterOptions{}.to_json().contains("precision")) << "f32 records stay as they were";
+  EXPECT_EQ(options.to_json()["score_precision"], "bf16");
+  EXPECT_FALSE(RouterOptions{}.to_json().contains("score_precision")) << "f32 records stay as they were";
 }
 
 }  // namespace

@@ -21,8 +21,8 @@
 //
 // Every static method of the registry (methods.h) and every parameter it takes may appear in a
 // merge entry, under its library name (`common_fraction`, `sign_method`); so may the
-// context-guided merge (`route`) with select, layers, score, proj and the episode (required). Relative paths are
-// relative to the recipe's folder.
+// context-guided merge (`route`) with select, layers, score, proj, score_precision and the
+// episode (required). Relative paths are relative to the recipe's folder.
 //
 // Grid. A list-valued parameter is an axis; an entry expands to the Cartesian product of its
 // axes, the first axis in registry parameter order varying slowest. lambda is applied after the
