@@ -48,6 +48,7 @@ struct RunArgs {
   bool force = false;
   std::optional<unsigned> threads;
   bool json = false;
+  std::string hash_cache;
 };
 
 BankArgs bank_args_of(const Recipe& recipe) {
@@ -238,6 +239,7 @@ int run_recipe(const RunArgs& args) {
   compile_template.threads = threads;
   compile_template.force = args.force;
   compile_template.out_dir = recipe.output.dir;
+  compile_template.hash_cache = args.hash_cache;
   std::string error;
   if (!compile_template.is_valid(in.base.has_value(), &error)) throw_error(ErrorCategory::kConfig, recipe.source, "output: " + error);
 
@@ -424,6 +426,8 @@ Command add_run(CLI::App& app) {
   cmd->add_flag("--force", args->force, "Replace destinations that exist but do not hold their merge complete");
   cmd->add_option("--threads", args->threads, "Worker threads (0 = all cores), over the recipe's output.threads");
   cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
+  cmd->add_option("--hash-cache", args->hash_cache,
+                  "Folder of input digests, as for static: the units after the first need not read the base again for its sha256");
   return {cmd, [args] { return run_recipe(*args); }};
 }
 

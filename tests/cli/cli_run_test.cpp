@@ -10,10 +10,12 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <chrono>
 #include <filesystem>
 #include <map>
 #include <memory>
 #include <set>
+#include <thread>
 
 namespace pwmerge::test {
 namespace {
@@ -102,6 +104,26 @@ TEST_F(RunRecipe, ExpertsWithNamesWeightsAndAdapterOutput) {
   write_file(file, "experts:\n  - {path: " + bank() + "/experts/expert-00, weight: 2}\n  - " + bank() +
                        "/experts/expert-01\noutput: {dir: out2, format: adapter}\nmerges:\n  - {method: tsv}\n");
   EXPECT_NE(refusal("run " + file, "out2").find("tsv takes no expert weights"), std::string::npos);
+}
+
+// run --hash-cache: the units after the first take the inputs' digests from the cache.
+TEST_F(RunRecipe, AHashCacheSparesTheLaterUnitsTheirInputReads) {
+  std::this_thread::sleep_for(std::chrono::milliseconds(2100));  // the bank older than the cache's settle time
+  std::string err;
+  ASSERT_EQ(run_cli("run --threads 1 --hash-cache " + path("digests") + " " + recipe("  - {method: wa}\n  - {method: ta}\n", "{dir: out, format: adapter}"),
+                    nullptr, &err),
+            0)
+      << err;
+  std::size_t cached_units = 0;
+  for (const std::string unit : {"wa", "ta"}) {
+    const Json m = read_ordered_json_file(path("out/" + unit + "/pwmerge.json"));
+    if (!m["inputs"].contains("digests_from_cache")) continue;
+    ++cached_units;
+    std::size_t inputs = m["inputs"]["base"]["files"].size();
+    for (const auto& e : m["inputs"]["experts"]) inputs += e["files"].size();
+    EXPECT_EQ(m["inputs"]["digests_from_cache"].size(), inputs) << unit;
+  }
+  EXPECT_EQ(cached_units, 1u) << "the first unit reads every input, the second none";
 }
 
 TEST_F(RunRecipe, ShardsRunEveryUnitOnceWithTheUnshardedBytes) {
