@@ -51,7 +51,7 @@ if(PWMERGE_SANITIZE)
   # Not position-independent: the instrumented binaries carry 1.6 million relative relocations
   # (each sanitizer check site's data points at its source location and types); applying them
   # took 0.15 s of each process start (`pwmerge --version`: 0.36 s -> 0.21 s), and the test
-  # suite starts pwmerge hundreds of times.
+  # suite starts many such processes.
   add_link_options($<$<STREQUAL:$<TARGET_PROPERTY:TYPE>,EXECUTABLE>:-no-pie>)
 endif()
 

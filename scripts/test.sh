@@ -13,7 +13,7 @@ cmake -S "$root" -B "$root/build-sanitize" -DCMAKE_BUILD_TYPE=RelWithDebInfo "-D
 cmake --build "$root/build-sanitize" -j"$(nproc)"
 # OpenBLAS at one thread from the start: pwmerge pins it so itself before its first product (the
 # Release run above tests that outputs do not depend on it), and otherwise OpenBLAS's idle pool
-# spins beside every one of the hundreds of instrumented processes, on CI's two cores.
+# spins beside every instrumented process, on CI's two cores.
 OPENBLAS_NUM_THREADS=1 \
 ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:strict_string_checks=1 \
 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \

@@ -1,6 +1,7 @@
 #include "score_products.h"
 
 #include <pwmerge/error.h>
+#include <pwmerge/formats/dtype.h>
 
 #include <immintrin.h>
 
@@ -30,18 +31,11 @@ bool cpu_has_avx512_bf16() {
   return has;
 }
 
-std::uint16_t to_bf16(float value) {
-  const std::uint32_t bits = std::bit_cast<std::uint32_t>(value);
-  if ((bits & 0x7fffffffu) > 0x7f800000u) return static_cast<std::uint16_t>((bits >> 16) | 0x40u);  // quiet NaN
-  const std::uint32_t rounding = 0x7fffu + ((bits >> 16) & 1u);
-  return static_cast<std::uint16_t>((bits + rounding) >> 16);
-}
-
 std::vector<std::uint16_t> to_bf16_rows(const Eigen::Ref<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>& a) {
   const Eigen::Index padded = bf16_padded_width(a.cols());
   std::vector<std::uint16_t> out(static_cast<std::size_t>(a.rows() * padded), 0);
   for (Eigen::Index r = 0; r < a.rows(); ++r)
-    for (Eigen::Index k = 0; k < a.cols(); ++k) out[static_cast<std::size_t>(r * padded + k)] = to_bf16(a(r, k));
+    for (Eigen::Index k = 0; k < a.cols(); ++k) out[static_cast<std::size_t>(r * padded + k)] = float_to_bf16(a(r, k));
   return out;
 }
 
@@ -67,7 +61,7 @@ Bf16Tokens to_bf16_tokens(const Eigen::MatrixXf& h) {
   out.values.assign(static_cast<std::size_t>(out.pairs * out.padded_tokens * 2), 0);
   for (Eigen::Index p = 0; p < h.cols(); ++p)
     for (Eigen::Index k = 0; k < h.rows(); ++k)
-      out.values[static_cast<std::size_t>(((k / 2) * out.padded_tokens + p) * 2 + k % 2)] = to_bf16(h(k, p));
+      out.values[static_cast<std::size_t>(((k / 2) * out.padded_tokens + p) * 2 + k % 2)] = float_to_bf16(h(k, p));
   return out;
 }
 

@@ -42,9 +42,6 @@ F32Tokens to_f32_tokens(const Eigen::MatrixXf& h);
 // tokens, into y (count x tokens, row-major).
 void f32_products(const float* a, Eigen::Index count, const F32Tokens& h, float* y);
 
-// Round to nearest even, NaN kept a NaN (inputs here are finite).
-std::uint16_t to_bf16(float value);
-
 // Even width the kernel works in: depths go in pairs, an odd width gets a zero.
 inline Eigen::Index bf16_padded_width(Eigen::Index width) { return (width + 1) / 2 * 2; }
 // Rows of A in bf16, row-major, each row padded with zeros to bf16_padded_width.

@@ -7,6 +7,7 @@
 
 #include <pwmerge/compiler.h>
 #include <pwmerge/error.h>
+#include <pwmerge/formats/dtype.h>
 #include <pwmerge/router.h>
 
 #include <gtest/gtest.h>
@@ -505,13 +506,13 @@ TEST_F(RouterBands, ScoresAreTheSameBitsForEveryThreadCount) {
 }
 
 TEST(Bf16, RoundsToNearestEven) {
-  EXPECT_EQ(detail::to_bf16(1.0f), 0x3f80);
-  EXPECT_EQ(detail::to_bf16(-2.0f), 0xc000);
-  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f808000u)), 0x3f80);  // halfway: to the even 0x3f80
-  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f818000u)), 0x3f82);  // halfway: to the even 0x3f82
-  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f808001u)), 0x3f81);  // above halfway: up
-  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x3f807fffu)), 0x3f80);  // below halfway: down
-  EXPECT_EQ(detail::to_bf16(std::bit_cast<float>(0x7f7fffffu)), 0x7f80);  // the largest float rounds to infinity
+  EXPECT_EQ(float_to_bf16(1.0f), 0x3f80);
+  EXPECT_EQ(float_to_bf16(-2.0f), 0xc000);
+  EXPECT_EQ(float_to_bf16(std::bit_cast<float>(0x3f808000u)), 0x3f80);  // halfway: to the even 0x3f80
+  EXPECT_EQ(float_to_bf16(std::bit_cast<float>(0x3f818000u)), 0x3f82);  // halfway: to the even 0x3f82
+  EXPECT_EQ(float_to_bf16(std::bit_cast<float>(0x3f808001u)), 0x3f81);  // above halfway: up
+  EXPECT_EQ(float_to_bf16(std::bit_cast<float>(0x3f807fffu)), 0x3f80);  // below halfway: down
+  EXPECT_EQ(float_to_bf16(std::bit_cast<float>(0x7f7fffffu)), 0x7f80);  // the largest float rounds to infinity
 }
 
 // bf16 scores: the exact double score of the bf16-rounded inputs to fp32 accumulation, within
@@ -523,7 +524,7 @@ TEST_F(RouterBands, Bf16ScoresAreTheScoresOfTheRoundedInputs) {
   const Router router = Router::build(*bank_, options);
   const auto e = router.score(context_, 1);
   const auto f32_scores = Router::build(*bank_, RouterOptions{}).score(context_, 1);
-  const auto bf16 = [](double x) { return static_cast<double>(std::bit_cast<float>(std::uint32_t{detail::to_bf16(static_cast<float>(x))} << 16)); };
+  const auto bf16 = [](double x) { return static_cast<double>(bf16_to_float(float_to_bf16(static_cast<float>(x)))); };
   for (std::size_t t = 0; t < 6; ++t)
     for (int l = 0; l < 4; ++l) {
       const double expected = reference_score(t, 2 * l, bf16);
