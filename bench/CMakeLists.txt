@@ -10,8 +10,10 @@ if(NOT benchmark_FOUND)
   return()
 endif()
 
-add_executable(pwmerge_bench micro_bench.cpp)
-target_link_libraries(pwmerge_bench PRIVATE pwmerge::merge pwmerge::serve benchmark::benchmark pwmerge_flags)
+if(PWMERGE_SERVE)  # it also times the service's message conversion
+  add_executable(pwmerge_bench micro_bench.cpp)
+  target_link_libraries(pwmerge_bench PRIVATE pwmerge::merge pwmerge::serve benchmark::benchmark pwmerge_flags)
+endif()
 
 add_executable(pwmerge_route_bench route_bench.cpp)
 target_link_libraries(pwmerge_route_bench PRIVATE pwmerge::merge benchmark::benchmark pwmerge_flags)

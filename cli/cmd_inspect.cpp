@@ -1,4 +1,5 @@
 // pwmerge inspect — what a checkpoint, an adapter or a safetensors file holds.
+#include "commands.h"
 #include "common.h"
 
 #include <pwmerge/compiler.h>
@@ -183,6 +184,18 @@ void print_human(const Json& j) {
 
 }  // namespace
 
+Json inspect_command(const std::string& path, const std::string& interface, bool list_tensors) {
+  std::error_code ec;
+  const bool folder = fs::is_directory(path, ec);
+  const auto holds = [&](std::string_view name) { return fs::exists(fs::path(path) / name, ec); };
+  if (folder && holds(kAdapterConfigName)) return inspect_adapter(path, interface, list_tensors);
+  if (folder && !holds(kIndexFileName) && !holds(kSingleShardName) && holds_expert_subfolder(path)) return inspect_bank(path, interface);
+  if (folder) return inspect_checkpoint(path, interface, list_tensors);
+  const SafetensorsFile file = SafetensorsFile::open(path);
+  const InterfaceProfile profile = interface == "auto" ? InterfaceProfile{} : resolve_profile(interface, nullptr, {});
+  return {{"kind", "safetensors"}, {"path", path}, {"metadata", file.metadata()}, {"tensors", describe_tensors({&file}, profile, list_tensors)}};
+}
+
 Command add_inspect(CLI::App& app) {
   auto* cmd = app.add_subcommand("inspect", "Show what a checkpoint, a PEFT adapter (or run) folder or a folder of experts holds");
   auto path = std::make_shared<std::string>();
@@ -194,21 +207,7 @@ Command add_inspect(CLI::App& app) {
   cmd->add_flag("--json", *json, "Print JSON on stdout");
   cmd->add_flag("--tensors", *all, "List every tensor");
   return {cmd, [=] {
-            std::error_code ec;
-            Json out;
-            const bool folder = fs::is_directory(*path, ec);
-            const auto holds = [&](std::string_view name) { return fs::exists(fs::path(*path) / name, ec); };
-            if (folder && holds(kAdapterConfigName)) {
-              out = inspect_adapter(*path, *interface, *all);
-            } else if (folder && !holds(kIndexFileName) && !holds(kSingleShardName) && holds_expert_subfolder(*path)) {
-              out = inspect_bank(*path, *interface);
-            } else if (folder) {
-              out = inspect_checkpoint(*path, *interface, *all);
-            } else {
-              const SafetensorsFile file = SafetensorsFile::open(*path);
-              const InterfaceProfile profile = *interface == "auto" ? InterfaceProfile{} : resolve_profile(*interface, nullptr, {});
-              out = {{"kind", "safetensors"}, {"path", *path}, {"metadata", file.metadata()}, {"tensors", describe_tensors({&file}, profile, *all)}};
-            }
+            const Json out = inspect_command(*path, *interface, *all);
             if (*json || out["kind"] == "safetensors") std::printf("%s\n", out.dump(2).c_str());
             else print_human(out);
             return kExitOk;

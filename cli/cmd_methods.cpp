@@ -1,5 +1,6 @@
 // pwmerge methods — every merge method with its parameters, defaults and references, from the
 // registry (pwmerge/methods.h); method_options.h's helpers are the registry's other CLI faces.
+#include "commands.h"
 #include "common.h"
 #include "method_options.h"
 
@@ -61,15 +62,19 @@ std::string with_flag_names(const std::string& message) {
   return message;
 }
 
+Json methods_command() {
+  Json list = Json::array();
+  for (const auto& m : merge_methods()) list.push_back(m.to_json());
+  return {{"methods", list}};
+}
+
 Command add_methods(CLI::App& app) {
   auto* cmd = app.add_subcommand("methods", "List every merge method with its parameters, defaults, valid ranges and references");
   auto json = std::make_shared<bool>(false);
   cmd->add_flag("--json", *json, "Print the list as JSON");
   return {cmd, [json] {
             if (*json) {
-              Json list = Json::array();
-              for (const auto& m : merge_methods()) list.push_back(m.to_json());
-              std::printf("%s\n", Json({{"methods", list}}).dump(2).c_str());
+              std::printf("%s\n", methods_command().dump(2).c_str());
               return kExitOk;
             }
             for (const auto& m : merge_methods()) {

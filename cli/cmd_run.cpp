@@ -11,6 +11,7 @@
 // (method, parameters, experts, lambda) whose listed output files are all present with their
 // sizes and sha256: a re-submitted job array skips it. Without --force any other occupied
 // destination is refused.
+#include "commands.h"
 #include "common.h"
 #include "eval_hook.h"
 #include "merge_io.h"
@@ -40,16 +41,6 @@
 namespace pwmerge::cli {
 namespace {
 namespace fs = std::filesystem;
-
-struct RunArgs {
-  std::string recipe;
-  bool plan = false;
-  std::string shard = "0/1";
-  bool force = false;
-  std::optional<unsigned> threads;
-  bool json = false;
-  std::string hash_cache;
-};
 
 BankArgs bank_args_of(const Recipe& recipe) {
   BankArgs args;
@@ -193,7 +184,7 @@ void write_result_file(const std::string& path, const Json& result) {
   replace_text_file(path, result.dump(2) + "\n");
 }
 
-int rerun_manifest(const RunArgs& args) {
+Json rerun_manifest(const RunArgs& args) {
   if (args.plan || args.shard != "0/1" || args.force) throw UsageError("--plan, --shard and --force apply to recipes, not to a pwmerge.json");
   fs::path folder = fs::path(args.recipe).parent_path();
   if (folder.empty()) folder = ".";
@@ -214,16 +205,12 @@ int rerun_manifest(const RunArgs& args) {
            " experts) to compare");
   VerifyReport report;
   recompute_output(request, folder.string(), manifest, &report);
-  if (args.json) std::printf("%s\n", Json({{"command", "run"}, {"recomputed", folder.string()}, {"problems", report.problems}}).dump(2).c_str());
-  if (!report.ok()) {
-    for (const auto& p : report.problems) std::fprintf(stderr, "pwmerge: %s\n", p.c_str());
-    return kExitVerifyFailed;
-  }
-  if (!args.json) std::printf("recomputed %s from its recipe point: every file identical\n", folder.string().c_str());
-  return kExitOk;
+  return {{"command", "run"}, {"recomputed", folder.string()}, {"problems", report.problems}};
 }
 
-int run_recipe(const RunArgs& args) {
+}  // namespace
+
+Json run_command(const RunArgs& args, const std::function<void(const Json& units)>& on_plan) {
   if (fs::path(args.recipe).filename() == kManifestName) return rerun_manifest(args);
   Stopwatch clock;
   const auto [shard, shards] = parse_shard(args.shard);
@@ -303,15 +290,9 @@ int run_recipe(const RunArgs& args) {
   for (const auto& p : plan) {
     units.push_back({{"unit", p.index}, {"name", p.unit->name}, {"line", p.unit->line}, {"method", p.unit->method},
                      {"folders", p.unit->folders()}, {"output_bytes", p.output_bytes}, {"complete", p.complete}});
-    if (!args.json)
-      std::printf("%s unit %zu %-40s %zu output%s of %s%s\n", args.plan ? "plan" : "run ", p.index, p.unit->name.c_str(),
-                  p.unit->folders().size(), p.unit->folders().size() == 1 ? "" : "s", size_text(p.output_bytes).c_str(),
-                  p.complete ? " (complete: skipped)" : "");
   }
-  if (args.plan) {
-    if (args.json) std::printf("%s\n", Json({{"command", "run"}, {"plan", true}, {"shard", args.shard}, {"units", units}}).dump(2).c_str());
-    return kExitOk;
-  }
+  if (on_plan) on_plan(units);
+  if (args.plan) return {{"command", "run"}, {"plan", true}, {"shard", args.shard}, {"units", units}};
   log_line("recipe " + args.recipe + ": " + std::to_string(to_run) + " of " + std::to_string(plan.size()) + " units to merge (shard " + args.shard +
            ", " + std::to_string(recipe.units.size()) + " units in all)");
   if (to_run > 0) fs::create_directories(recipe.output.dir);
@@ -404,13 +385,37 @@ int run_recipe(const RunArgs& args) {
   }
   const std::size_t rows = write_report(recipe.output.dir);
   log_line("report of " + std::to_string(rows) + " outputs: " + (fs::path(recipe.output.dir) / "report.html").string());
-  if (args.json) std::printf("%s\n", Json({{"command", "run"}, {"shard", args.shard}, {"units", units}, {"timings", clock.use().to_json()}}).dump(2).c_str());
-  else std::printf("ran %zu units (%zu already complete) in %.2f s\n", to_run, plan.size() - to_run, clock.seconds());
-  if (failed_points) {
+  if (failed_points)
     log_line(std::to_string(failed_points) + " outputs failed their evaluation hook (see the report and " + results.string() + ")");
-    return kExitError;
+  return {{"command", "run"}, {"shard", args.shard}, {"units", units}, {"timings", clock.use().to_json()},
+          {"ran", to_run}, {"failed_outputs", failed_points}};
+}
+
+namespace {
+
+int run_recipe(const RunArgs& args, bool json) {
+  const auto print_plan = [&](const Json& units) {
+    if (json) return;
+    for (const auto& u : units)
+      std::printf("%s unit %zu %-40s %zu output%s of %s%s\n", args.plan ? "plan" : "run ", u["unit"].get<std::size_t>(),
+                  u["name"].get<std::string>().c_str(), u["folders"].size(), u["folders"].size() == 1 ? "" : "s",
+                  size_text(u["output_bytes"].get<std::uint64_t>()).c_str(), u["complete"].get<bool>() ? " (complete: skipped)" : "");
+  };
+  const Json out = run_command(args, print_plan);
+  if (out.contains("recomputed")) {
+    if (json) std::printf("%s\n", out.dump(2).c_str());
+    for (const auto& p : out["problems"]) std::fprintf(stderr, "pwmerge: %s\n", p.get<std::string>().c_str());
+    if (!out["problems"].empty()) return kExitVerifyFailed;
+    if (!json) std::printf("recomputed %s from its recipe point: every file identical\n", out["recomputed"].get<std::string>().c_str());
+    return kExitOk;
   }
-  return kExitOk;
+  if (json) {
+    std::printf("%s\n", out.dump(2).c_str());
+  } else if (!args.plan) {
+    const std::size_t ran = out["ran"].get<std::size_t>();
+    std::printf("ran %zu units (%zu already complete) in %.2f s\n", ran, out["units"].size() - ran, out["timings"]["wall_s"].get<double>());
+  }
+  return out.value("failed_outputs", std::size_t{0}) > 0 ? kExitError : kExitOk;
 }
 
 }  // namespace
@@ -425,10 +430,11 @@ Command add_run(CLI::App& app) {
       ->capture_default_str();
   cmd->add_flag("--force", args->force, "Replace destinations that exist but do not hold their merge complete");
   cmd->add_option("--threads", args->threads, "Worker threads (0 = all cores), over the recipe's output.threads");
-  cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
+  auto json = std::make_shared<bool>(false);
+  cmd->add_flag("--json", *json, "Print a JSON summary on stdout");
   cmd->add_option("--hash-cache", args->hash_cache,
                   "Folder of input digests, as for static: the units after the first need not read the base again for its sha256");
-  return {cmd, [args] { return run_recipe(*args); }};
+  return {cmd, [args, json] { return run_recipe(*args, *json); }};
 }
 
 }  // namespace pwmerge::cli

@@ -1,6 +1,7 @@
 // pwmerge static — a static merge of a whole bank, compiled to a checkpoint or an adapter.
-#include "merge_io.h"
+#include "commands.h"
 #include "common.h"
+#include "merge_io.h"
 #include "method_options.h"
 
 #include <pwmerge/compiler.h>
@@ -14,36 +15,32 @@
 #include <optional>
 
 namespace pwmerge::cli {
-namespace {
 
-struct StaticArgs {
-  std::string method = "wa";
-  BankArgs bank;
-  OutputArgs output;
-  std::string lambda = "1.0";
-  std::optional<std::string> space;
-  std::string weights;
-  bool json = false;
-  std::string calib;
-  // The methods' own parameters, one flag each, from the registry; unset = the method's default.
-  std::map<std::string, std::optional<double>> numbers;
-  std::map<std::string, std::optional<std::string>> choices;
-  std::optional<std::uint64_t> seed;
-};
-
-int run_static(const StaticArgs& args) {
-  Stopwatch clock;
+MergeOptions merge_options_of(const StaticArgs& args) {
   MergeOptions merge;
-  merge.method = *parse_method(args.method);
-  if (args.space) merge.space = *parse_space(*args.space);  // one of the registry's choices (checked by CLI11)
+  const auto method = parse_method(args.method);
+  if (!method || method_info(*method).command != "static")
+    throw UsageError("--method " + args.method + ": expected one of the static methods (" + method_help("static") + ")");
+  merge.method = *method;
+  if (args.space) {
+    const auto space = parse_space(*args.space);
+    if (!space) throw UsageError("--space " + *args.space + ": expected core, weight or knots");
+    merge.space = *space;
+  }
   merge.lambdas = parse_lambda_list(args.lambda, "--lambda");
   for (const auto& [name, value] : args.numbers) merge.*numeric_option(name) = value;
   for (const auto& [name, value] : args.choices)
-    if (value) PWM_ASSERT(set_choice(merge, name, *value));  // CLI11 checked it is one of the choices
+    if (value && !set_choice(merge, name, *value)) throw UsageError(find_merge_parameter(name)->flag() + " " + *value + ": not one of its choices");
   merge.seed = args.seed;
   if (merge.method == MergeMethod::kSSR && args.calib.empty()) throw UsageError("--method ssr needs calibration data: --calib FILE");
   if (merge.method != MergeMethod::kSSR && !args.calib.empty()) throw UsageError("--calib applies to --method ssr only");
   if (!args.weights.empty()) merge.weights = parse_number_list(args.weights, "--weights");
+  return merge;
+}
+
+Json static_command(const StaticArgs& args) {
+  Stopwatch clock;
+  const MergeOptions merge = merge_options_of(args);
 
   const CompileOptions compile_options = compile_options_from(args.output, !args.bank.base.empty());
   std::string error;
@@ -84,24 +81,33 @@ int run_static(const StaticArgs& args) {
       log_line("relative output error on the calibration data (lambda 1): ssr " + std::to_string(e["ssr"].get<double>()) + ", ta " +
                std::to_string(e["ta"].get<double>()) + ", wa " + std::to_string(e["wa"].get<double>()));
   }
-  if (args.json) {
-    Json experts = Json::array();
-    for (std::size_t i = 0; i < bank.size(); ++i)
-      experts.push_back({{"name", bank.experts()[i].name()}, {"folder", bank.experts()[i].folder()}, {"modules", bank.modules_of(i).size()}});
-    Json out = {{"command", "static"},
-                {"inputs", {{"base", args.bank.base.empty() ? Json(nullptr) : Json(args.bank.base)}, {"experts", experts}}},
-                {"method", args.method},
-                {"parameters", parameters},
-                {"outputs", report.to_json()},
-                {"timings", {{"load_s", load_s}, {"compile_s", use.wall_s - load_s}, {"total_s", use.wall_s}, {"cpu_s", use.cpu_s}}},
-                {"peak_rss_bytes", use.peak_rss_bytes}};
-    if (merge.method == MergeMethod::kSSR) out["ssr"] = ssr_summary(report.modules);
+  Json experts = Json::array();
+  for (std::size_t i = 0; i < bank.size(); ++i)
+    experts.push_back({{"name", bank.experts()[i].name()}, {"folder", bank.experts()[i].folder()}, {"modules", bank.modules_of(i).size()}});
+  Json out = {{"command", "static"},
+              {"inputs", {{"base", args.bank.base.empty() ? Json(nullptr) : Json(args.bank.base)}, {"experts", experts}}},
+              {"method", args.method},
+              {"parameters", parameters},
+              {"outputs", report.to_json()},
+              {"timings", {{"load_s", load_s}, {"compile_s", use.wall_s - load_s}, {"total_s", use.wall_s}, {"cpu_s", use.cpu_s}}},
+              {"peak_rss_bytes", use.peak_rss_bytes}};
+  if (merge.method == MergeMethod::kSSR) out["ssr"] = ssr_summary(report.modules);
+  return out;
+}
+
+namespace {
+
+int run_static(const StaticArgs& args, bool json) {
+  const Json out = static_command(args);
+  if (json) {
     std::printf("%s\n", out.dump(2).c_str());
-  } else {
-    std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.output.out.c_str(),
-                report.outputs.size() > 1 ? (" (" + std::to_string(report.outputs.size()) + " lambda values)").c_str() : "",
-                report.merged_tensors, report.copied_tensors, report.copied_shards, use.wall_s);
+    return kExitOk;
   }
+  const Json& o = out["outputs"];
+  const std::size_t variants = o["outputs"].size();
+  std::printf("wrote %s%s: %zu merged tensors, %zu copied tensors (%zu whole shards) in %.2f s\n", args.output.out.c_str(),
+              variants > 1 ? (" (" + std::to_string(variants) + " lambda values)").c_str() : "", o["merged_tensors"].get<std::size_t>(),
+              o["copied_tensors"].get<std::size_t>(), o["copied_shards"].get<std::size_t>(), out["timings"]["total_s"].get<double>());
   return kExitOk;
 }
 
@@ -135,8 +141,9 @@ Command add_static(CLI::App& app) {
   add_output_options(cmd, args->output, true);
   cmd->add_option("--lambda", args->lambda, parameter_help("lambda"))->capture_default_str();
   cmd->add_option("--weights", args->weights, parameter_help("weights"));
-  cmd->add_flag("--json", args->json, "Print a JSON summary on stdout");
-  return {cmd, [args] { return run_static(*args); }};
+  auto json = std::make_shared<bool>(false);
+  cmd->add_flag("--json", *json, "Print a JSON summary on stdout");
+  return {cmd, [args, json] { return run_static(*args, *json); }};
 }
 
 }  // namespace pwmerge::cli

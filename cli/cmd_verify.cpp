@@ -1,4 +1,5 @@
 // pwmerge verify — re-checks a merged output against its manifest and its base.
+#include "commands.h"
 #include "common.h"
 #include "merge_io.h"
 
@@ -57,53 +58,54 @@ void recompute(const BankArgs& bank_args, const std::string& calib, const std::s
 
 }  // namespace
 
+Json verify_command(const VerifyArgs& args) {
+  if (!args.recompute && (!args.bank.experts.empty() || !args.bank.experts_dir.empty() || !args.calib.empty()))
+    throw UsageError("--expert, --experts-dir and --calib apply to --recompute only");
+  if (args.recompute && args.bank.experts.empty() && args.bank.experts_dir.empty())
+    throw UsageError("--recompute needs the experts: --expert DIR (repeat) or --experts-dir DIR");
+  VerifyReport report = verify_output(resolve_model_path(args.base), args.merged, args.interface);
+  if (args.recompute && report.ok()) {
+    BankArgs bank = args.bank;
+    bank.base = args.base;
+    bank.interface = args.interface;
+    recompute(bank, args.calib, args.merged, &report);
+  }
+  return {{"ok", report.ok()}, {"recomputed", args.recompute}, {"problems", report.problems}, {"files_checked", report.files_checked},
+          {"frozen_tensors_checked", report.frozen_tensors_checked}, {"frozen_files_checked", report.frozen_files_checked}};
+}
+
 Command add_verify(CLI::App& app) {
   auto* cmd = app.add_subcommand("verify", "Re-check a merged output: manifest hashes and the frozen interface against the base");
-  auto base = std::make_shared<std::string>();
-  auto merged = std::make_shared<std::string>();
+  auto args = std::make_shared<VerifyArgs>();
   auto json = std::make_shared<bool>(false);
-  auto interface = std::make_shared<std::string>("auto");
-  cmd->add_option("--base", *base, "The base checkpoint the output was merged from (a folder or a Hub id in the local Hugging Face cache)")->required();
-  cmd->add_option("MERGED_DIR", *merged, "Output folder written by pwmerge")->required();
-  cmd->add_option("--interface", *interface,
+  cmd->add_option("--base", args->base, "The base checkpoint the output was merged from (a folder or a Hub id in the local Hugging Face cache)")->required();
+  cmd->add_option("MERGED_DIR", args->merged, "Output folder written by pwmerge")->required();
+  cmd->add_option("--interface", args->interface,
                   "Frozen action interface to check: auto (derived from the base, as static does), none, gr00t-n1.5 or a profile JSON file")
       ->capture_default_str();
   cmd->add_flag("--json", *json, "Print JSON on stdout");
-  auto again = std::make_shared<bool>(false);
-  auto bank = std::make_shared<BankArgs>();
-  auto calib = std::make_shared<std::string>();
-  cmd->add_flag("--recompute", *again,
+  cmd->add_flag("--recompute", args->recompute,
                 "Also re-run the merge the manifest records on the experts given (--expert / --experts-dir, --calib for ssr) and "
                 "compare every output byte");
-  cmd->add_option("--expert", bank->experts, "--recompute: an expert, NAME=DIR or DIR (repeat, in the recorded order)");
-  cmd->add_option("--experts-dir", bank->experts_dir, "--recompute: folder whose subfolders (name order) are the experts");
-  cmd->add_option("--calib", *calib, "--recompute of an ssr merge: the calibration file it was made with");
+  cmd->add_option("--expert", args->bank.experts, "--recompute: an expert, NAME=DIR or DIR (repeat, in the recorded order)");
+  cmd->add_option("--experts-dir", args->bank.experts_dir, "--recompute: folder whose subfolders (name order) are the experts");
+  cmd->add_option("--calib", args->calib, "--recompute of an ssr merge: the calibration file it was made with");
   return {cmd, [=] {
-            if (!*again && (!bank->experts.empty() || !bank->experts_dir.empty() || !calib->empty()))
-              throw UsageError("--expert, --experts-dir and --calib apply to --recompute only");
-            if (*again && bank->experts.empty() && bank->experts_dir.empty())
-              throw UsageError("--recompute needs the experts: --expert DIR (repeat) or --experts-dir DIR");
-            VerifyReport report = verify_output(resolve_model_path(*base), *merged, *interface);
-            if (*again && report.ok()) {
-              bank->base = *base;
-              bank->interface = *interface;
-              recompute(*bank, *calib, *merged, &report);
-            }
+            const Json out = verify_command(*args);
+            const bool ok = out["ok"].get<bool>();
             if (*json) {
-              Json out = {{"ok", report.ok()}, {"recomputed", *again}, {"problems", report.problems}, {"files_checked", report.files_checked},
-                          {"frozen_tensors_checked", report.frozen_tensors_checked},
-                          {"frozen_files_checked", report.frozen_files_checked}};
               std::printf("%s\n", out.dump(2).c_str());
-            } else if (report.ok()) {
+            } else if (ok) {
+              const auto count = [&](const char* key) { return out[key].get<std::size_t>(); };
               const auto plural = [](std::size_t n) { return n == 1 ? "" : "s"; };
               std::printf("verified %s: %zu files match the manifest, %zu frozen tensor%s identical to the base, %zu frozen file%s as recorded%s\n",
-                          merged->c_str(), report.files_checked, report.frozen_tensors_checked, plural(report.frozen_tensors_checked),
-                          report.frozen_files_checked, plural(report.frozen_files_checked),
-                          *again ? "; the recorded merge, recomputed, gives the same bytes" : "");
+                          args->merged.c_str(), count("files_checked"), count("frozen_tensors_checked"), plural(count("frozen_tensors_checked")),
+                          count("frozen_files_checked"), plural(count("frozen_files_checked")),
+                          args->recompute ? "; the recorded merge, recomputed, gives the same bytes" : "");
             } else {
-              for (const auto& p : report.problems) std::fprintf(stderr, "pwmerge: verify: %s\n", p.c_str());
+              for (const auto& p : out["problems"]) std::fprintf(stderr, "pwmerge: verify: %s\n", p.get<std::string>().c_str());
             }
-            return report.ok() ? kExitOk : kExitVerifyFailed;
+            return ok ? kExitOk : kExitVerifyFailed;
           }};
 }
 

@@ -24,6 +24,10 @@ std::vector<ExpertSource> expert_folders(const std::vector<std::string>& experts
   return out;
 }
 
+namespace {
+std::atomic<bool> g_logging{true};  // log lines and progress bars
+}  // namespace
+
 Json ResourceUse::to_json() const { return {{"wall_s", wall_s}, {"cpu_s", cpu_s}, {"peak_rss_bytes", peak_rss_bytes}}; }
 
 Stopwatch::Stopwatch() : start_(std::chrono::steady_clock::now()) {}
@@ -40,7 +44,8 @@ ResourceUse Stopwatch::use() const {
   return u;
 }
 
-ProgressBar::ProgressBar(std::string what) : what_(std::move(what)), enabled_(::isatty(STDERR_FILENO) == 1) {}
+ProgressBar::ProgressBar(std::string what)
+    : what_(std::move(what)), enabled_(g_logging.load(std::memory_order_relaxed) && ::isatty(STDERR_FILENO) == 1) {}
 ProgressBar::~ProgressBar() {
   if (drawn_) std::fputc('\n', stderr);
 }
@@ -53,7 +58,11 @@ void ProgressBar::update(std::size_t done, std::size_t total) {
   drawn_ = true;
 }
 
-void log_line(const std::string& text) { std::fprintf(stderr, "pwmerge: %s\n", text.c_str()); }
+void set_logging(bool enabled) { g_logging.store(enabled, std::memory_order_relaxed); }
+
+void log_line(const std::string& text) {
+  if (g_logging.load(std::memory_order_relaxed)) std::fprintf(stderr, "pwmerge: %s\n", text.c_str());
+}
 
 namespace {
 extern "C" void on_interrupt(int) { request_cancel(); }

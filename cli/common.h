@@ -41,7 +41,8 @@ class Stopwatch {
   std::chrono::steady_clock::time_point start_;
 };
 
-// Prints "\r[=====    ] done/total what" on stderr when it is a terminal; silent otherwise.
+// Prints "\r[=====    ] done/total what" on stderr when it is a terminal (and logging is on);
+// silent otherwise.
 class ProgressBar {
  public:
   explicit ProgressBar(std::string what);
@@ -54,7 +55,8 @@ class ProgressBar {
   bool drawn_ = false;
 };
 
-void log_line(const std::string& text);  // stderr, prefixed "pwmerge: "
+void log_line(const std::string& text);  // stderr, prefixed "pwmerge: "; nothing after set_logging(false)
+void set_logging(bool enabled);
 
 // SIGINT / SIGTERM only set a flag; long-running commands poll it between modules and throw,
 // so staged outputs are removed by their destructors and the destination stays untouched.
@@ -74,7 +76,7 @@ Command add_verify(CLI::App& app);
 Command add_route(CLI::App& app);
 Command add_calib(CLI::App& app);
 Command add_methods(CLI::App& app);
-Command add_serve(CLI::App& app);
+Command add_serve(CLI::App& app);  // PWMERGE_WITH_SERVE builds only
 Command add_run(CLI::App& app);
 Command add_report(CLI::App& app);
 

@@ -19,8 +19,11 @@ int main(int argc, char** argv) {
   CLI::App app{"pwmerge: merge banks of LoRA experts into one deployable policy, keeping the action interface frozen"};
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("pwmerge ") + pwmerge::kVersion + " (" + pwmerge::kGitCommit + ")");
-  const std::vector<Command> commands = {add_synth(app), add_static(app), add_inspect(app), add_verify(app),
-                                         add_route(app), add_serve(app), add_calib(app), add_methods(app), add_run(app), add_report(app)};
+  std::vector<Command> commands = {add_synth(app), add_static(app), add_inspect(app), add_verify(app), add_route(app)};
+#ifdef PWMERGE_WITH_SERVE
+  commands.push_back(add_serve(app));  // built where LCM is (PWMERGE_SERVE)
+#endif
+  for (auto add : {add_calib, add_methods, add_run, add_report}) commands.push_back(add(app));
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

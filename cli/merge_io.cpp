@@ -151,8 +151,14 @@ void add_output_options(CLI::App* cmd, OutputArgs& args, bool out_required) {
 CompileOptions compile_options_from(const OutputArgs& args, bool have_base) {
   CompileOptions options;
   options.out_dir = args.out;
+  // CLI11 checks these for the command line; the Python module passes them through as given.
+  if (args.format != "checkpoint" && args.format != "adapter") throw UsageError("--format " + args.format + ": expected checkpoint or adapter");
+  const auto dtype = parse_output_dtype(args.dtype);
+  if (!dtype) throw UsageError("--dtype " + args.dtype + ": expected base, f32, bf16 or f16");
+  if (args.threads > limits::max_worker_threads())
+    throw UsageError("--threads " + std::to_string(args.threads) + ": at most " + std::to_string(limits::max_worker_threads()));
   options.format = args.format == "adapter" ? OutputFormat::kAdapter : OutputFormat::kCheckpoint;
-  options.dtype = *parse_output_dtype(args.dtype);
+  options.dtype = *dtype;
   options.force = args.force;
   options.threads = args.threads;
   if (args.out_rank > 0) options.out_rank = args.out_rank;

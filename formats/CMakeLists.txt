@@ -20,10 +20,13 @@ add_library(pwmerge_formats
   src/pattern.cpp
   src/key_patterns.cpp)
 add_library(pwmerge::formats ALIAS pwmerge_formats)
+set_target_properties(pwmerge_formats PROPERTIES EXPORT_NAME formats)
 target_include_directories(pwmerge_formats PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(pwmerge_formats
   PUBLIC nlohmann_json::nlohmann_json
-  PRIVATE pwmerge_flags OpenSSL::Crypto RE2::RE2)
+  PRIVATE $<BUILD_INTERFACE:pwmerge_flags> OpenSSL::Crypto RE2::RE2)
 target_compile_features(pwmerge_formats PUBLIC cxx_std_20)
-add_subdirectory(lcm)
+if(PWMERGE_SERVE)
+  add_subdirectory(lcm)
+endif()

@@ -49,12 +49,14 @@ add_library(pwmerge_merge
   src/ssr_calibration.cpp)
 add_library(pwmerge::merge ALIAS pwmerge_merge)
 add_dependencies(pwmerge_merge pwmerge_version_header)
+set_target_properties(pwmerge_merge PROPERTIES EXPORT_NAME merge)
 target_include_directories(pwmerge_merge PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>)
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(pwmerge_merge
   PUBLIC pwmerge::formats Eigen3::Eigen
-  PRIVATE pwmerge_flags Threads::Threads SuiteSparse::CXSparse
+  PRIVATE $<BUILD_INTERFACE:pwmerge_flags> Threads::Threads SuiteSparse::CXSparse
   PUBLIC PWMERGE::OpenBLAS)
 target_compile_features(pwmerge_merge PUBLIC cxx_std_20)
 target_compile_definitions(pwmerge_merge PUBLIC EIGEN_MPL2_ONLY EIGEN_USE_BLAS)

@@ -5,5 +5,9 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 targets=()
 for t in ${PWMERGE_TARGETS:-}; do targets+=(--target "$t"); done
-cmake -S "$root" -B "$root/build" -DCMAKE_BUILD_TYPE=Release "$@"
+# The Python module is built for Debian's interpreter, whose python3-numpy and python3-pytest the
+# tests use (another on PATH, such as pyenv's, may lack them); -DPython3_EXECUTABLE=... overrides.
+python=()
+[[ -x /usr/bin/python3 && " $* " != *" -DPython3_EXECUTABLE="* ]] && python=(-DPython3_EXECUTABLE=/usr/bin/python3)
+cmake -S "$root" -B "$root/build" -DCMAKE_BUILD_TYPE=Release "${python[@]}" "$@"
 cmake --build "$root/build" -j"$(nproc)" "${targets[@]}"

@@ -8,6 +8,7 @@ packages=(
   liblcm-dev liblcm-bin
   libcli11-dev nlohmann-json3-dev libssl-dev libre2-dev libyaml-cpp-dev
   libgtest-dev libgmock-dev libbenchmark-dev
+  pybind11-dev python3-dev python3-numpy python3-pytest
 )
 missing=()
 for p in "${packages[@]}"; do

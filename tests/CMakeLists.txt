@@ -38,10 +38,40 @@ if(_cli_tests)
 endif()
 
 file(GLOB _serve_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/serve/*_test.cpp)
-if(_serve_tests)
+if(_serve_tests AND PWMERGE_SERVE)
   pwmerge_add_test(serve_tests ${_serve_tests} serve/serve_fixture.cpp merge/bank_fixture.cpp)
   target_link_libraries(serve_tests PRIVATE pwmerge::serve)
   add_dependencies(serve_tests pwmerge)
 endif()
 
 add_subdirectory(fuzz)
+
+# The installed package from outside the tree (an instrumented install cannot be linked by an
+# uninstrumented consumer, so the sanitizer build leaves this out).
+if(NOT PWMERGE_SANITIZE)
+  add_subdirectory(package)
+endif()
+
+# The Python module (python/): pytest against the CLI beside it, one CTest test per file.
+if(PWMERGE_PYTHON)
+  execute_process(COMMAND ${Python3_EXECUTABLE} -c "import numpy, pytest" RESULT_VARIABLE _pwm_pytest_missing OUTPUT_QUIET ERROR_QUIET)
+  if(_pwm_pytest_missing)
+    message(STATUS "pwmerge: numpy or pytest missing for ${Python3_EXECUTABLE} (Debian: python3-numpy python3-pytest): the Python module is built but not tested")
+  else()
+    file(GLOB _python_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/python/test_*.py)
+    foreach(_file IN LISTS _python_tests)
+      get_filename_component(_name ${_file} NAME_WE)
+      add_test(NAME python.${_name} COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${_file}
+               WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/python)
+      set_tests_properties(python.${_name} PROPERTIES TIMEOUT 600
+                           ENVIRONMENT "PYTHONPATH=${PWMERGE_PYTHON_PATH};PWMERGE_CLI=$<TARGET_FILE:pwmerge>")
+    endforeach()
+    # The README's Python example, on a bank synthesised for it.
+    set(_example_dir ${CMAKE_CURRENT_BINARY_DIR}/python-example)
+    add_test(NAME python.example_route
+             COMMAND sh -c "rm -rf \"$1\" && mkdir -p \"$1\" && \"$2\" synth --profile gr00t-n1.5-tiny --experts 6 --contexts 8 --out \"$1/rbank\" >/dev/null && \"$3\" \"$4\" \"$1/rbank\""
+                     sh ${_example_dir} $<TARGET_FILE:pwmerge> ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/examples/python_route.py)
+    set_tests_properties(python.example_route PROPERTIES ENVIRONMENT "PYTHONPATH=${PWMERGE_PYTHON_PATH}"
+                         PASS_REGULAR_EXPRESSION "verify: clean.*episode  7: k=")
+  endif()
+endif()

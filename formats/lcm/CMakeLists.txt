@@ -19,5 +19,6 @@ add_custom_command(
 add_library(pwmerge_lcm_types INTERFACE ${_lcm_headers})
 add_library(pwmerge::lcm_types ALIAS pwmerge_lcm_types)
 # SYSTEM: the generated code is lcm-gen's, not held to pwmerge's warning flags.
-target_include_directories(pwmerge_lcm_types SYSTEM INTERFACE $<BUILD_INTERFACE:${_lcm_gen_dir}>)
+set_target_properties(pwmerge_lcm_types PROPERTIES EXPORT_NAME lcm_types)
+target_include_directories(pwmerge_lcm_types SYSTEM INTERFACE $<BUILD_INTERFACE:${_lcm_gen_dir}> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(pwmerge_lcm_types INTERFACE LCM::lcm)

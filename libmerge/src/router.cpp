@@ -55,7 +55,7 @@ ValidTokens valid_tokens(const LayerContext& context, std::uint64_t tokens, cons
                          const std::string& layer) {
   const auto width = static_cast<Eigen::Index>(context.width);
   // Row-major [P, width] is column-major width x P: tokens are already columns.
-  const Eigen::Map<const Eigen::MatrixXf> all(context.values.data(), width, static_cast<Eigen::Index>(tokens));
+  const Eigen::Map<const Eigen::MatrixXf> all(context.data().data(), width, static_cast<Eigen::Index>(tokens));
   ValidTokens out;
   if (mask.empty()) {
     out.h = all;
@@ -346,7 +346,7 @@ std::vector<std::vector<double>> Router::score(const EpisodeContext& context, un
     if (ctx->width != layer.width)
       throw_error(ErrorCategory::kShape, "", "context for scoring layer " + layer.name + " has width " + std::to_string(ctx->width) +
                                                  ", the layer takes " + std::to_string(layer.width));
-    PWM_ASSERT(ctx->values.size() == context.tokens * ctx->width);
+    PWM_ASSERT(ctx->data().size() == context.tokens * ctx->width);
     contexts.push_back(ctx);
   }
   std::vector<std::vector<double>> e(experts_, std::vector<double>(layers_.size(), 0.0));

@@ -14,5 +14,8 @@ namespace pwmerge {
 void request_cancel() noexcept;
 bool cancel_requested() noexcept;
 void throw_if_cancelled();
+// Forgets an earlier request: for a process that goes on after an interrupted operation (the
+// Python module: the next call starts afresh).
+void clear_cancel_request() noexcept;
 
 }  // namespace pwmerge

@@ -21,6 +21,7 @@
 
 #include <cstdint>
 #include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -34,6 +35,10 @@ struct LayerContext {
   std::string layer;  // empty for the shared context
   std::uint64_t width = 0;
   std::vector<float> values;
+  // A caller's buffer of [tokens, width] floats used instead of `values` when not empty (the
+  // Python module's numpy arrays, read in place); it must outlive every use of the context.
+  std::span<const float> borrowed{};
+  std::span<const float> data() const { return borrowed.empty() ? std::span<const float>(values) : borrowed; }
 };
 
 struct EpisodeContext {
