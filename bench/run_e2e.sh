@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # End-to-end benchmark of pwmerge on the full-size GR00T-N1.5-named bank (18 rank-8 experts,
 # all-linear layout, bf16 base): synthesis, `static --method wa` to a checkpoint and to an
-# adapter, `verify`, `route` over 40 episodes and one routed policy compiled both ways, TIES / TSV / ISO-CTS / ISO-C in Core Space, a 10-value lambda sweep (and,
+# adapter, `verify`, `route` over 40 episodes and one routed policy compiled both ways, TIES / TSV / ISO-CTS / ISO-C in Core Space, a 10-value lambda sweep, WA and TIES with a warm --hash-cache (and,
 # with WEIGHT=1, weight-space WA and TIES), and a plain copy of the base as the floor the
 # checkpoint compile is measured against. Prints a markdown table of wall time, CPU time (user+sys) and peak RSS.
 #
@@ -57,6 +57,18 @@ done
 measure "static --method ties --lambda 0.1:1.0:0.1 (10 checkpoints)" "$pwmerge" static --method ties --lambda 0.1:1.0:0.1 \
   --base "$work/bank/base" --experts-dir "$work/bank/experts" --out "$work/ties-sweep" --threads "$threads" --json
 rm -rf "$work/ties-sweep"
+# The digest cache (--hash-cache DIR): a CI job compiles against one base many times. The first
+# compile fills the cache; later ones read no input whose status is unchanged (the outputs are
+# hashed as they are written either way). TIES and WA are compared on a warm cache.
+cache="$work/hash-cache"
+for run in "fills the cache" "warm cache"; do
+  measure "static --method wa -> checkpoint, --hash-cache ($run)" "$pwmerge" static --method wa --base "$work/bank/base" \
+    --experts-dir "$work/bank/experts" --out "$work/wa-cached" --threads "$threads" --hash-cache "$cache" --json
+  rm -rf "$work/wa-cached"
+done
+measure "static --method ties -> checkpoint, --hash-cache (warm cache)" "$pwmerge" static --method ties --base "$work/bank/base" \
+  --experts-dir "$work/bank/experts" --out "$work/ties-cached" --threads "$threads" --hash-cache "$cache" --json
+rm -rf "$work/ties-cached"
 # Weight space (the original papers' semantics) is far slower; WEIGHT=1 adds it.
 if [[ "${WEIGHT:-0}" == 1 ]]; then
   for method in wa ties; do
