@@ -9,6 +9,7 @@ packages=(
   libcli11-dev nlohmann-json3-dev libssl-dev libre2-dev libyaml-cpp-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   pybind11-dev python3-dev python3-numpy python3-pytest
+  liblcm-java default-jdk-headless iproute2
 )
 missing=()
 for p in "${packages[@]}"; do

@@ -44,6 +44,14 @@ if(_serve_tests AND PWMERGE_SERVE)
   add_dependencies(serve_tests pwmerge)
 endif()
 
+# The service against LCM's Java implementation (the Java types and examples/java's client).
+if(PWMERGE_JAVA)
+  pwmerge_add_test(serve_java_tests serve_java/java_interop_test.cpp)
+  add_dependencies(serve_java_tests pwmerge pwmerge_lcm_java)
+  target_compile_definitions(serve_java_tests PRIVATE PWMERGE_JAVA="${Java_JAVA_EXECUTABLE}" PWMERGE_LCM_JAR="${PWMERGE_LCM_JAR}"
+                             PWMERGE_JAVA_CLASSPATH="${PWMERGE_LCM_JAR}:${PWMERGE_LCM_TYPES_JAR}:${PWMERGE_LCM_CLIENT_JAR}")
+endif()
+
 add_subdirectory(fuzz)
 
 # The installed package from outside the tree (an instrumented install cannot be linked by an

@@ -22,3 +22,29 @@ add_library(pwmerge::lcm_types ALIAS pwmerge_lcm_types)
 set_target_properties(pwmerge_lcm_types PROPERTIES EXPORT_NAME lcm_types)
 target_include_directories(pwmerge_lcm_types SYSTEM INTERFACE $<BUILD_INTERFACE:${_lcm_gen_dir}> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(pwmerge_lcm_types INTERFACE LCM::lcm)
+
+# The same types for LCM's Java implementation (lcm.jar, Debian's liblcm-java): a jar of the
+# generated classes that LCM's tools (lcm-spy, the log player) and Java runtimes put on their
+# classpath, and examples/java/RoutingClient, the second implementation the serve tests talk
+# to. Built when a JDK and lcm.jar are found (PWMERGE_JAVA, decided in the top CMakeLists.txt).
+if(PWMERGE_JAVA)
+  get_filename_component(_java_dir ${PWMERGE_LCM_TYPES_JAR} DIRECTORY)
+  set(_client ${PROJECT_SOURCE_DIR}/examples/java/RoutingClient.java)
+  add_custom_command(
+    OUTPUT ${PWMERGE_LCM_TYPES_JAR} ${PWMERGE_LCM_CLIENT_JAR}
+    COMMAND ${CMAKE_COMMAND} -E rm -rf ${_java_dir}/src ${_java_dir}/types ${_java_dir}/client
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${_java_dir}/src ${_java_dir}/types ${_java_dir}/client
+    COMMAND ${CMAKE_COMMAND} -DLCM_GEN=${LCM_GEN_EXECUTABLE} -DOUT_DIR=${_java_dir}/src "-DSOURCES=${_lcm_sources}"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/lcm_gen_java.cmake
+    COMMAND ${Java_JAVAC_EXECUTABLE} -nowarn -encoding UTF-8 -cp ${PWMERGE_LCM_JAR} -d ${_java_dir}/types
+            ${_java_dir}/src/pwmerge_lcm/routing_context_t.java ${_java_dir}/src/pwmerge_lcm/routing_decision_t.java
+    COMMAND ${Java_JAR_EXECUTABLE} cf ${PWMERGE_LCM_TYPES_JAR} -C ${_java_dir}/types pwmerge_lcm
+    COMMAND ${Java_JAVAC_EXECUTABLE} -Xlint:all -Werror -encoding UTF-8 -cp ${PWMERGE_LCM_JAR}:${PWMERGE_LCM_TYPES_JAR}
+            -d ${_java_dir}/client ${_client}
+    COMMAND ${Java_JAR_EXECUTABLE} cf ${PWMERGE_LCM_CLIENT_JAR} -C ${_java_dir}/client .
+    DEPENDS ${_lcm_sources} ${_client} ${CMAKE_CURRENT_SOURCE_DIR}/lcm_gen_java.cmake
+    COMMENT "lcm-gen --java and javac: pwmerge_lcm.jar and the example client"
+    VERBATIM)
+  add_custom_target(pwmerge_lcm_java ALL DEPENDS ${PWMERGE_LCM_TYPES_JAR} ${PWMERGE_LCM_CLIENT_JAR})
+  install(FILES ${PWMERGE_LCM_TYPES_JAR} DESTINATION ${CMAKE_INSTALL_DATADIR}/java)
+endif()
