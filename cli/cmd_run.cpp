@@ -211,10 +211,11 @@ Json rerun_manifest(const RunArgs& args) {
 }  // namespace
 
 Json run_command(const RunArgs& args, const std::function<void(const Json& units)>& on_plan) {
-  if (fs::path(args.recipe).filename() == kManifestName) return rerun_manifest(args);
+  if (!args.document && fs::path(args.recipe).filename() == kManifestName) return rerun_manifest(args);
   Stopwatch clock;
   const auto [shard, shards] = parse_shard(args.shard);
-  const Recipe recipe = parse_recipe(args.recipe);
+  const Recipe recipe = args.document ? parse_recipe_document(*args.document, "recipe (a document)", fs::current_path().string())
+                                      : parse_recipe(args.recipe);
   BankInputs in = open_bank_inputs(bank_args_of(recipe));
   const ExpertBank& bank = *in.bank;
   const unsigned threads = args.threads.value_or(recipe.output.threads);
@@ -293,7 +294,7 @@ Json run_command(const RunArgs& args, const std::function<void(const Json& units
   }
   if (on_plan) on_plan(units);
   if (args.plan) return {{"command", "run"}, {"plan", true}, {"shard", args.shard}, {"units", units}};
-  log_line("recipe " + args.recipe + ": " + std::to_string(to_run) + " of " + std::to_string(plan.size()) + " units to merge (shard " + args.shard +
+  log_line("recipe " + recipe.source + ": " + std::to_string(to_run) + " of " + std::to_string(plan.size()) + " units to merge (shard " + args.shard +
            ", " + std::to_string(recipe.units.size()) + " units in all)");
   if (to_run > 0) fs::create_directories(recipe.output.dir);
   const fs::path results = fs::path(recipe.output.dir) / kResultsFolder;
@@ -305,7 +306,7 @@ Json run_command(const RunArgs& args, const std::function<void(const Json& units
     CompileRequest request = in.request();
     if (calibration) request.other_inputs.push_back(calibration->path());
     if (!recipe.contexts.empty()) request.other_inputs.push_back(recipe.contexts);
-    request.other_inputs.push_back(recipe.source);
+    if (!args.document) request.other_inputs.push_back(recipe.source);
     request.merge = p.merge.get();
     request.lambdas = p.unit->options.lambdas;
     CompileOptions options = compile_template;

@@ -62,7 +62,11 @@ Json verify_command(const VerifyArgs& args);
 
 // pwmerge run.
 struct RunArgs {
-  std::string recipe;
+  std::string recipe;  // a recipe file, or an output's pwmerge.json
+  // Or the recipe as a document (the Python module's dict): paths relative to the working
+  // folder. Having no file, it adds no recipe digest to the outputs' manifests (their recipe
+  // points still record every merge exactly).
+  std::optional<Json> document;
   bool plan = false;
   std::string shard = "0/1";
   bool force = false;

@@ -1,4 +1,5 @@
 # Type stubs of the compiled module (python/src/*.cpp); the docstrings are the modules' own.
+import os
 from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -17,7 +18,7 @@ def verify(base: str, merged: str, interface: str = "auto", recompute: bool = Fa
            experts: Optional[Experts] = None, calib: str = "") -> list[str]: ...
 def static(method: str, experts: Experts, out: str, base: Optional[str] = None,
            format: str = "checkpoint", **params: Any) -> dict[str, Any]: ...
-def run(recipe: str, plan: bool = False, shard: str = "0/1", force: bool = False,
+def run(recipe: Union[str, "os.PathLike[str]", Mapping[str, Any]], plan: bool = False, shard: str = "0/1", force: bool = False,
         threads: Optional[int] = None, hash_cache: str = "") -> dict[str, Any]: ...
 
 class Bank:

@@ -66,10 +66,12 @@ void bind_commands(py::module_& m) {
 
   m.def(
       "run",
-      [](const std::string& recipe, bool plan, const std::string& shard, bool force, std::optional<unsigned> threads,
+      [](const py::object& recipe, bool plan, const std::string& shard, bool force, std::optional<unsigned> threads,
          const std::string& hash_cache) {
         cli::RunArgs args;
-        args.recipe = recipe;
+        if (py::isinstance<py::dict>(recipe)) args.document = to_json(recipe, "recipe");
+        else if (py::isinstance<py::str>(recipe) || py::hasattr(recipe, "__fspath__")) args.recipe = py::module_::import("os").attr("fspath")(recipe).cast<std::string>();
+        else throw_usage("recipe: expected a path or a dict with the recipe's keys");
         args.plan = plan;
         args.shard = shard;
         args.force = force;
@@ -79,7 +81,8 @@ void bind_commands(py::module_& m) {
       },
       "recipe"_a, "plan"_a = false, "shard"_a = "0/1", "force"_a = false, "threads"_a = py::none(), "hash_cache"_a = "",
       "Every merge of a YAML recipe, or one shard of them (pwmerge run); or, given an output's pwmerge.json, its recorded "
-      "point merged again and compared. Returns the report `--json` prints.");
+      "point merged again and compared. `recipe` is a path, or a dict with the recipe's keys (paths in it relative to the "
+      "working folder). Returns the report `--json` prints.");
 }
 
 }  // namespace pwmerge::python

@@ -169,6 +169,17 @@ std::unique_ptr<PyRouter> make_router(const Bank& bank, const std::string& selec
 }  // namespace
 
 void bind_routing(py::module_& m) {
+  m.def(
+      "_reads_in_place",
+      [](const py::object& context) {
+        std::uint64_t tokens = 0;
+        std::vector<py::object> keep;
+        std::vector<std::vector<float>> decoded;
+        const LayerContext layer = layer_context(context, "", &tokens, keep, decoded);
+        return static_cast<const void*>(layer.borrowed.data()) == py::array::ensure(context).data();
+      },
+      "context"_a, "Whether Router.route reads this [tokens, width] array where it lies, without a copy (for the tests).");
+
   py::class_<Bank>(m, "Bank", "An opened bank of LoRA experts: read-only, checked against the base and the frozen action interface.")
       .def(py::init(&open_bank), "experts"_a, "base"_a = py::none(), "interface"_a = "auto", "allow_interface_changes"_a = false,
            "experts: a folder of expert folders, a list of folders or {name: folder}; base: the base checkpoint folder (optional).")

@@ -452,6 +452,17 @@ Recipe parse_recipe(const std::string& path) {
   return parse_document(in, root, false);
 }
 
+Recipe parse_recipe_document(const Json& document, const std::string& source, const std::string& folder) {
+  const RecipeReader in(source, fs::absolute(folder).lexically_normal());
+  YAML::Node root;
+  try {
+    root = YAML::Load(document.dump(2));  // JSON is YAML's flow style
+  } catch (const YAML::ParserException& e) {
+    in.fail(e.mark, "", "is not valid YAML: " + e.msg);
+  }
+  return parse_document(in, root, false);
+}
+
 Recipe parse_recipe_point(const Json& point, const std::string& manifest_path, const std::string& output_folder) {
   if (!point.is_object()) throw_error(ErrorCategory::kConfig, manifest_path, "records no recipe point (written by an earlier pwmerge, or a routed merge)");
   const RecipeReader in(manifest_path + " (recipe)", fs::absolute(output_folder).lexically_normal());

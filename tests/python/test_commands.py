@@ -89,3 +89,23 @@ def test_run_reports_and_writes_what_the_cli_does(bank, tmp_path):
     for name in ours:  # merged files are identical; the recipe's own path differs in reports and manifests
         if name.endswith(".safetensors"):
             assert ours[name] == theirs[name], name
+
+
+def test_run_takes_a_dict_with_the_recipes_keys(bank, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "recipe.yaml").write_text(
+        f"base: {bank / 'base'}\nexperts_dir: {bank / 'experts'}\noutput: {{dir: from-file, format: adapter}}\n"
+        "merges:\n  - {method: ties, density: 0.3}\n")
+    recipe = {"base": str(bank / "base"), "experts_dir": str(bank / "experts"),
+              "output": {"dir": "from-dict", "format": "adapter"},  # relative to the working folder
+              "merges": [{"method": "ties", "density": 0.3}]}
+    report = pwmerge.run(recipe)
+    assert [u["name"] for u in report["units"]] == ["ties-density-0.3"]
+    pwmerge.run(tmp_path / "recipe.yaml")  # a path-like works too
+    ours, theirs = tree_bytes(tmp_path / "from-dict"), tree_bytes(tmp_path / "from-file")
+    assert [n for n in ours if n.endswith(".safetensors")] == [n for n in theirs if n.endswith(".safetensors")]
+    for name in ours:
+        if name.endswith(".safetensors"):
+            assert ours[name] == theirs[name], name
+    with pytest.raises(pwmerge.ConfigError, match="recipe \\(a document\\)"):
+        pwmerge.run({"merges": [{"method": "ties", "densty": 0.3}], "experts_dir": str(bank / "experts")})

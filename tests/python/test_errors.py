@@ -20,6 +20,8 @@ def test_a_corrupt_header_is_a_format_error_with_path_and_offset(tmp_path):
     error = caught.value
     assert isinstance(error, pwmerge.Error) and error.category == "format"
     assert error.path == str(path) and error.tensor == "x"
+    assert error.offset is None  # the C++ error names no byte offset here (kNoOffset)
+    assert error.detail == "data_offsets span 9 bytes but F32 [2] needs 8"
     assert str(error) == cli_error("inspect", path)
 
 

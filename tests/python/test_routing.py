@@ -127,3 +127,13 @@ def test_bank_refuses_unknown_modules_and_keywords(experts):
         experts.update(experts.modules[0], "ties", densty=0.2)
     with pytest.raises(pwmerge.UsageError):
         experts.update(experts.modules[0], "ties", density=2.0)
+
+
+def test_float32_contexts_are_read_in_place_and_others_converted(contexts):
+    from pwmerge import _pwmerge
+    context = contexts["context"][0]
+    assert _pwmerge._reads_in_place(context)
+    assert _pwmerge._reads_in_place(np.ascontiguousarray(context))
+    assert not _pwmerge._reads_in_place(np.asfortranarray(context))  # column-major: converted
+    assert not _pwmerge._reads_in_place(context.astype(np.float64))
+    assert not _pwmerge._reads_in_place(to_bf16_bits(context))

@@ -156,6 +156,11 @@ Recipe parse_recipe_point(const Json& point, const std::string& manifest_path, c
 // checked against the bank size (MergeOptions::is_valid); with experts_dir the runner does it.
 Recipe parse_recipe(const std::string& path);
 
+// The same for a recipe given as a document rather than a file (the Python module's dict):
+// relative paths are relative to `folder`; errors name `source` and the line of the document
+// as printed with two-space indentation.
+Recipe parse_recipe_document(const Json& document, const std::string& source, const std::string& folder);
+
 // Whether unit `index` belongs to shard `shard` of `shards`.
 inline bool in_shard(std::size_t index, std::size_t shard, std::size_t shards) { return index % shards == shard; }
 
