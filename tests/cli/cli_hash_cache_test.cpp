@@ -40,8 +40,9 @@ TEST(CliHashCache, ASecondCompileTakesTheInputDigestsFromTheCacheAndWritesTheSam
   stripped.erase("digests_from_cache");
   EXPECT_EQ(stripped, uncached["inputs"]) << "the cached digests are the files' digests";
   EXPECT_EQ(second["outputs"], uncached["outputs"]);
-  for (const auto& f : regular_files_below(dir / "uncached"))
+  for (const auto& f : regular_files_below(dir / "uncached")) {
     if (f != "pwmerge.json") EXPECT_EQ(read_file(dir / ("second/" + f)), read_file(dir / ("uncached/" + f))) << f;
+  }
 
   std::string err;
   EXPECT_EQ(run_cli("verify --base " + bank + "/base " + (dir / "second"), nullptr, &err), 0) << err;

@@ -86,7 +86,7 @@ TEST(HashCache, MalformedEntriesAreMissesAndABadFolderIsAnError) {
   const HashCache cache(cache_dir);
   ASSERT_FALSE(cache.digest(file).from_cache);
   const std::string entry = only_entry(cache_dir);
-  for (const std::string bad : {std::string("not json"), std::string("{\"sha256\": 7}"), std::string()}) {
+  for (const std::string& bad : {std::string("not json"), std::string("{\"sha256\": 7}"), std::string()}) {
     std::ofstream(entry, std::ios::trunc) << bad;
     const HashCache::Digest d = cache.digest(file);
     EXPECT_FALSE(d.from_cache) << bad;
