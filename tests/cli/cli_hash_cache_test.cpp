@@ -41,7 +41,8 @@ TEST(CliHashCache, ASecondCompileTakesTheInputDigestsFromTheCacheAndWritesTheSam
   EXPECT_EQ(stripped, uncached["inputs"]) << "the cached digests are the files' digests";
   EXPECT_EQ(second["outputs"], uncached["outputs"]);
   for (const auto& f : regular_files_below(dir / "uncached")) {
-    if (f != "pwmerge.json") EXPECT_EQ(read_file(dir / ("second/" + f)), read_file(dir / ("uncached/" + f))) << f;
+    if (f == "pwmerge.json") continue;
+    EXPECT_EQ(read_file(dir / ("second/" + f)), read_file(dir / ("uncached/" + f))) << f;
   }
 
   std::string err;
