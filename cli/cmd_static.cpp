@@ -24,7 +24,7 @@ MergeOptions merge_options_of(const StaticArgs& args) {
   merge.method = *method;
   if (args.space) {
     const auto space = parse_space(*args.space);
-    if (!space) throw UsageError("--space " + *args.space + ": expected core, weight or knots");
+    if (!space) throw UsageError("--space " + *args.space + ": expected one of " + Json(find_merge_parameter("space")->choices).dump());
     merge.space = *space;
   }
   merge.lambdas = parse_lambda_list(args.lambda, "--lambda");

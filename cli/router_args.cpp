@@ -5,6 +5,9 @@
 
 #include <pwmerge/methods.h>
 
+#include <algorithm>
+#include <utility>
+
 namespace pwmerge::cli {
 
 void add_router_options(CLI::App* cmd, RouterArgs& args) {
@@ -25,11 +28,14 @@ RouterOptions router_options_from(const RouterArgs& args) {
   if (!selection) throw UsageError("--select " + args.select + ": expected adaptive, top1, top2 or top=N with N >= 1");
   options.selection = *selection;
   options.layers = args.layers;
-  // CLI11 checks these for the command line; the Python module passes them through as given.
-  if (args.score != "normalized" && args.score != "raw") throw UsageError("--score " + args.score + ": expected normalized or raw");
-  if (args.proj != "k" && args.proj != "v" && args.proj != "kv") throw UsageError("--proj " + args.proj + ": expected k, v or kv");
-  if (args.score_precision != "f32" && args.score_precision != "bf16")
-    throw UsageError("--score-precision " + args.score_precision + ": expected f32 or bf16");
+  // CLI11 checks these for the command line against the same registry choices; the Python
+  // module passes them through as given.
+  const std::pair<const char*, const std::string*> choices[] = {{"score", &args.score}, {"proj", &args.proj}, {"score_precision", &args.score_precision}};
+  for (const auto& [name, value] : choices) {
+    const ParameterInfo* p = find_merge_parameter(name);
+    if (std::find(p->choices.begin(), p->choices.end(), *value) == p->choices.end())
+      throw UsageError(p->flag() + " " + *value + ": expected one of " + Json(p->choices).dump());
+  }
   options.score = args.score == "raw" ? ScoreKind::kRaw : ScoreKind::kNormalized;
   options.projection = args.proj == "v" ? ScoreProjection::kValue : args.proj == "kv" ? ScoreProjection::kKeyValue : ScoreProjection::kKey;
   options.precision = args.score_precision == "bf16" ? ScorePrecision::kBf16 : ScorePrecision::kF32;

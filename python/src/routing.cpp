@@ -96,7 +96,8 @@ LayerContext layer_context(const py::handle& value, const std::string& layer, st
   if (array.dtype().is(py::dtype::of<std::uint16_t>())) {
     const auto bits = py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>::ensure(array);
     std::vector<float>& values = decoded.emplace_back(p * width);
-    for (std::size_t i = 0; i < values.size(); ++i) values[i] = bf16_to_float(bits.data()[i]);
+    // The decoder a BF16 context file goes through, so both give the router the same floats.
+    decode_to_float(Dtype::kBF16, std::as_bytes(std::span<const std::uint16_t>(bits.data(), values.size())), values);
     out.borrowed = values;
     return out;
   }

@@ -111,11 +111,12 @@ def test_bank_update_equals_the_cli_adapter(bank, experts, tmp_path):
             "--experts-dir", bank / "experts", "--out", tmp_path / "cli")
     written = read_safetensors(tmp_path / "cli" / "adapter_model.safetensors")
     config = json.loads((tmp_path / "cli" / "adapter_config.json").read_text())
+    assert not config["rank_pattern"] and not config["alpha_pattern"]  # one rank and one scale for every module
+    scale = config["lora_alpha"] / config["r"]
     for module in experts.modules[:6]:
         b, a = experts.update(module, "ties", density=0.4)
         key = f"base_model.model.{module}"
-        r = written[f"{key}.lora_A.weight"].shape[0]
-        scale = config["lora_alpha"] / r if not config.get("rank_pattern") else config["alpha_pattern"].get(module, config["lora_alpha"]) / r
+        assert written[f"{key}.lora_A.weight"].shape[0] == config["r"]
         cli = scale * written[f"{key}.lora_B.weight"].astype(np.float64) @ written[f"{key}.lora_A.weight"].astype(np.float64)
         np.testing.assert_allclose(b @ a, cli, rtol=0, atol=1e-6 * np.abs(cli).max())
 
