@@ -77,6 +77,13 @@ if(PWMERGE_PYTHON)
   else()
     # pwmerge's static libraries are linked into the module, a shared object.
     set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+    # GCC assumes under -fPIC that any exported function may be interposed at load time, so it
+    # stops inlining them into their callers in the same file: bf16 encoding became a call per
+    # element, 5x slower (measured: 1.32 against 0.25 ns per element). Nothing interposes
+    # pwmerge's functions; Clang already works this way.
+    if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+      add_compile_options(-fno-semantic-interposition)
+    endif()
   endif()
 endif()
 

@@ -16,6 +16,7 @@ add_library(pwmerge_merge
   src/operators.cpp
   src/methods.cpp
   src/nonlinear_operators.cpp
+  src/magnitude_order.cpp
   src/magnitude_prune.cpp
   src/consensus.cpp
   src/dare.cpp

@@ -43,6 +43,47 @@ void store(std::byte* p, T value) {
   std::memcpy(p, &value, sizeof(T));
 }
 
+// The scalar bf16 conversions, inlined into the bulk loops below (an out-of-line call per
+// element kept them from vectorising: a tenth of a checkpoint compile).
+inline std::uint16_t bf16_bits_of(float value) {
+  const auto bits = std::bit_cast<std::uint32_t>(value);
+  // Round to nearest, ties to even: add 0x7FFF plus the lowest kept bit, then truncate. NaN
+  // (which the addition could carry into the sign) becomes a quiet NaN instead. Written as a
+  // select, not a branch, so encoding loops vectorise.
+  const std::uint32_t rounding = 0x7FFFu + ((bits >> 16) & 1u);
+  const auto rounded = static_cast<std::uint16_t>((bits + rounding) >> 16);
+  const auto quiet_nan = static_cast<std::uint16_t>((bits >> 16) | 0x0040u);
+  return (bits & 0x7FFFFFFFu) > 0x7F800000u ? quiet_nan : rounded;
+}
+inline float float_of_bf16(std::uint16_t bits) { return std::bit_cast<float>(static_cast<std::uint32_t>(bits) << 16); }
+
+// The bulk bf16 encoder is compiled for AVX-512, AVX2 and the baseline and picked at load time
+// (GCC's target_clones, an ifunc): integer operations only, so every version gives the same
+// bits, and the default build stays portable (no -march). Decoding is a shift bound by memory
+// bandwidth; the baseline's SSE2 loop already keeps up.
+#define PWM_CPU_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+
+PWM_CPU_CLONES void encode_bf16(const float* values, std::byte* out, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::uint16_t h = bf16_bits_of(values[i]);
+    std::memcpy(out + 2 * i, &h, 2);
+  }
+}
+void decode_bf16(const std::byte* bytes, float* out, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) {
+    std::uint16_t h;
+    std::memcpy(&h, bytes + 2 * i, 2);
+    out[i] = float_of_bf16(h);
+  }
+}
+void decode_bf16(const std::byte* bytes, double* out, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) {
+    std::uint16_t h;
+    std::memcpy(&h, bytes + 2 * i, 2);
+    out[i] = float_of_bf16(h);
+  }
+}
+
 template <typename Out>
 void decode(Dtype dtype, std::span<const std::byte> bytes, std::span<Out> out) {
   PWM_ASSERT(is_floating(dtype));
@@ -57,7 +98,7 @@ void decode(Dtype dtype, std::span<const std::byte> bytes, std::span<Out> out) {
       for (std::size_t i = 0; i < n; ++i) out[i] = static_cast<Out>(load<double>(p + 8 * i));
       break;
     case Dtype::kBF16:
-      for (std::size_t i = 0; i < n; ++i) out[i] = bf16_to_float(load<std::uint16_t>(p + 2 * i));
+      decode_bf16(p, out.data(), n);
       break;
     case Dtype::kF16:
       for (std::size_t i = 0; i < n; ++i) out[i] = f16_to_float(load<std::uint16_t>(p + 2 * i));
@@ -81,20 +122,8 @@ bool is_floating(Dtype dtype) {
          dtype == Dtype::kBF16;
 }
 
-std::uint16_t float_to_bf16(float value) {
-  const auto bits = std::bit_cast<std::uint32_t>(value);
-  // Round to nearest, ties to even: add 0x7FFF plus the lowest kept bit, then truncate. NaN
-  // (which the addition could carry into the sign) becomes a quiet NaN instead. Written as a
-  // select, not a branch, so encoding loops vectorise.
-  const std::uint32_t rounding = 0x7FFFu + ((bits >> 16) & 1u);
-  const auto rounded = static_cast<std::uint16_t>((bits + rounding) >> 16);
-  const auto quiet_nan = static_cast<std::uint16_t>((bits >> 16) | 0x0040u);
-  return (bits & 0x7FFFFFFFu) > 0x7F800000u ? quiet_nan : rounded;
-}
-
-float bf16_to_float(std::uint16_t bits) {
-  return std::bit_cast<float>(static_cast<std::uint32_t>(bits) << 16);
-}
+std::uint16_t float_to_bf16(float value) { return bf16_bits_of(value); }
+float bf16_to_float(std::uint16_t bits) { return float_of_bf16(bits); }
 
 std::uint16_t float_to_f16(float value) {
   const auto bits = std::bit_cast<std::uint32_t>(value);
@@ -148,7 +177,7 @@ void encode_from_float(Dtype dtype, std::span<const float> values, std::span<std
       for (std::size_t i = 0; i < n; ++i) store<double>(p + 8 * i, values[i]);
       break;
     case Dtype::kBF16:
-      for (std::size_t i = 0; i < n; ++i) store<std::uint16_t>(p + 2 * i, float_to_bf16(values[i]));
+      encode_bf16(values.data(), p, n);
       break;
     case Dtype::kF16:
       for (std::size_t i = 0; i < n; ++i) store<std::uint16_t>(p + 2 * i, float_to_f16(values[i]));

@@ -38,7 +38,7 @@ namespace fs = std::filesystem;
 namespace {
 
 using detail::Buffer;
-using detail::fold_into;
+using detail::FoldTerm;
 using detail::read_weights;
 using detail::require_finite;
 using detail::RowMajorF;
@@ -206,8 +206,8 @@ class Compilation {
     if (progress_) progress_(done_modules_, request_.bank->modules().size());
   }
 
-  // W0 is read and decoded once per module, whatever the number of lambdas: every variant but
-  // the last folds into a copy, the last into W0 itself.
+  // W0 is read and decoded once per module, and the update's product formed once, whatever the
+  // number of lambdas: each variant is one pass over both (FoldTerm).
   // std::bad_alloc names nothing; a module that does not fit in memory is named with its size.
   template <typename F>
   static ModuleResult naming_memory_failures(const BankModule& module, F&& work) {
@@ -235,14 +235,9 @@ class Compilation {
     if (request_.observe_update) request_.observe_update(module, update);
     const std::size_t numel = module.rows * module.cols;
     const std::unique_ptr<float[]> w0 = read_weights(*request_.base, module);
-    const RowMajorF a = update.is_dense() ? RowMajorF() : RowMajorF(update.low_rank.a.cast<float>());
+    const FoldTerm term(module, update);  // shared by every lambda
     ModuleResult r;
-    std::unique_ptr<float[]> copy(variants_.size() > 1 ? new float[numel] : nullptr);
-    for (std::size_t v = 0; v < variants_.size(); ++v) {
-      const bool last = v + 1 == variants_.size();
-      if (!last) std::copy_n(w0.get(), numel, copy.get());
-      r.tensors.push_back(fold_into(std::span<float>(last ? w0.get() : copy.get(), numel), *request_.bank, module, update, a, variants_[v].lambda, dtype));
-    }
+    for (const auto& v : variants_) r.tensors.push_back(term.fold(std::span<const float>(w0.get(), numel), *request_.bank, module, v.lambda, dtype));
     r.report = {module.module, update.is_dense() ? static_cast<std::int64_t>(std::min(module.rows, module.cols)) : update.low_rank.rank(),
                 0.0, update.diagnostics};
     return r;

@@ -23,11 +23,20 @@ std::unique_ptr<float[]> read_weights(const Checkpoint& base, const BankModule& 
   return w;
 }
 
+namespace {
+
+constexpr float kF16Max = 65504.0f;
+
+bool representable(std::span<const float> values, Dtype out_dtype) {
+  return all_finite(values) &&
+         (out_dtype != Dtype::kF16 || std::none_of(values.begin(), values.end(), [](float v) { return std::fabs(v) > kF16Max; }));
+}
+
+}  // namespace
+
 void require_finite(const ExpertBank& bank, const BankModule& module, std::span<const float> values, Dtype out_dtype) {
-  constexpr float kF16Max = 65504.0f;
+  if (representable(values, out_dtype)) return;
   const bool f16 = out_dtype == Dtype::kF16;
-  if (detail::all_finite(values) && (!f16 || std::none_of(values.begin(), values.end(), [](float v) { return std::fabs(v) > kF16Max; })))
-    return;
   std::size_t i = 0;
   while (i < values.size() && std::isfinite(values[i]) && !(f16 && std::fabs(values[i]) > kF16Max)) ++i;
   const ModuleEntry* largest = &module.entries.front();
@@ -46,22 +55,59 @@ void require_finite(const ExpertBank& bank, const BankModule& module, std::span<
                   "': " + g(largest->scale) + ")");
 }
 
-// The experts' factors were checked finite when loaded; W0 is the base's own value.
-Buffer fold_into(std::span<float> w, const ExpertBank& bank, const BankModule& module, const ModuleUpdate& update, const RowMajorF& a, double lambda,
-                 Dtype out_dtype) {
-  const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
+FoldTerm::FoldTerm(const BankModule& module, const ModuleUpdate& update)
+    : update_(update), rows_(static_cast<Eigen::Index>(module.rows)), cols_(static_cast<Eigen::Index>(module.cols)) {
   if (update.is_dense()) {
-    PWM_ASSERT(update.dense.rows() == m && update.dense.cols() == n);
-    Eigen::Map<RowMajorF>(w.data(), m, n) += (lambda * update.dense).cast<float>();
-  } else {
-    PWM_ASSERT(update.low_rank.b.rows() == m && a.cols() == n);
-    const RowMajorF b = (lambda * update.low_rank.b).cast<float>();
-    detail::gemm_accumulate_f32(static_cast<std::size_t>(m), static_cast<std::size_t>(n), static_cast<std::size_t>(b.cols()), b.data(),
-                                static_cast<std::size_t>(b.cols()), a.data(), static_cast<std::size_t>(n), w.data(), static_cast<std::size_t>(n));
+    PWM_ASSERT(update.dense.rows() == rows_ && update.dense.cols() == cols_);
+    return;
   }
-  require_finite(bank, module, w, out_dtype);
-  Buffer out(w.size() * (dtype_bits(out_dtype) / 8));
-  encode_from_float(out_dtype, w, std::span<std::byte>(out.data.get(), out.size));
+  PWM_ASSERT(update.low_rank.b.rows() == rows_ && update.low_rank.a.cols() == cols_);
+  const RowMajorF b = update.low_rank.b.cast<float>();
+  const RowMajorF a = update.low_rank.a.cast<float>();
+  const auto m = static_cast<std::size_t>(rows_), n = static_cast<std::size_t>(cols_), k = static_cast<std::size_t>(b.cols());
+  product_.reset(new float[m * n]);  // the GEMM adds into it: zeroed
+  std::fill_n(product_.get(), m * n, 0.0f);
+  gemm_accumulate_f32(m, n, k, b.data(), k, a.data(), n, product_.get(), n);
+}
+
+namespace {
+
+// w0 + lambda p in double, rounded once to float (see FoldTerm::fold).
+void add_scaled(const float* w0, const float* p, double lambda, float* out, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) out[i] = static_cast<float>(static_cast<double>(w0[i]) + lambda * static_cast<double>(p[i]));
+}
+
+}  // namespace
+
+// The experts' factors were checked finite when loaded; W0 is the base's own value.
+Buffer FoldTerm::fold(std::span<const float> w0, const ExpertBank& bank, const BankModule& module, double lambda, Dtype out_dtype) const {
+  const std::size_t numel = w0.size(), width = dtype_bits(out_dtype) / 8;
+  PWM_ASSERT(numel == static_cast<std::size_t>(rows_ * cols_));
+  Buffer out(numel * width);
+  if (!product_) {
+    std::unique_ptr<float[]> w(new float[numel]);
+    Eigen::Map<RowMajorF>(w.get(), rows_, cols_) = Eigen::Map<const RowMajorF>(w0.data(), rows_, cols_) + (lambda * update_.dense).cast<float>();
+    require_finite(bank, module, std::span<const float>(w.get(), numel), out_dtype);
+    encode_from_float(out_dtype, std::span<const float>(w.get(), numel), std::span<std::byte>(out.data.get(), out.size));
+    return out;
+  }
+  // Chunks small enough to stay in the first-level cache between the add, the check and the
+  // encoding.
+  constexpr std::size_t kChunk = 2048;
+  float chunk[kChunk];
+  for (std::size_t at = 0; at < numel; at += kChunk) {
+    const std::size_t len = std::min(kChunk, numel - at);
+    add_scaled(w0.data() + at, product_.get() + at, lambda, chunk, len);
+    const std::span<const float> values(chunk, len);
+    if (!representable(values, out_dtype)) {
+      // The error names the element by its place in the whole tensor: check the whole tensor.
+      std::unique_ptr<float[]> w(new float[numel]);
+      add_scaled(w0.data(), product_.get(), lambda, w.get(), numel);
+      require_finite(bank, module, std::span<const float>(w.get(), numel), out_dtype);
+      PWM_ASSERT(false);  // require_finite threw: a chunk of the same values did not pass
+    }
+    encode_from_float(out_dtype, values, std::span<std::byte>(out.data.get() + at * width, len * width));
+  }
   return out;
 }
 

@@ -1,7 +1,7 @@
 // The fold of a checkpoint compile: W0 of a module read and decoded to float, W0 + lambda dW
-// computed in float (the low-rank product through gemm.h, or a dense update added), checked
-// finite (and within F16's range when that is the output type) and encoded in the output dtype.
-// Private to the compiler.
+// computed (the low-rank product through gemm.h once per module, or a dense update added),
+// checked finite (and within F16's range when that is the output type) and encoded in the
+// output dtype, in one pass over cache-sized chunks. Private to the compiler.
 #pragma once
 
 #include <pwmerge/bank.h>
@@ -36,9 +36,24 @@ std::unique_ptr<float[]> read_weights(const Checkpoint& base, const BankModule& 
 // scale, the usual cause (lora_alpha 1e300, --weights 1e308).
 void require_finite(const ExpertBank& bank, const BankModule& module, std::span<const float> values, Dtype out_dtype);
 
-// w += lambda dW in place (w is the module's m x n weight, row-major), then encoded in
-// `out_dtype`. `a` is the low-rank A factor already in float (shared by every lambda).
-Buffer fold_into(std::span<float> w, const ExpertBank& bank, const BankModule& module, const ModuleUpdate& update, const RowMajorF& a, double lambda,
-                 Dtype out_dtype);
+// The update a module's weights receive, in the form every lambda of a sweep shares: the
+// low-rank product P = fl(B A) in float, computed once (one GEMM per module, not one per
+// lambda), or the dense double update of a weight-space merge.
+class FoldTerm {
+ public:
+  FoldTerm(const BankModule& module, const ModuleUpdate& update);
+  // W0 + lambda dW, checked finite (and within F16's range when that is the output type) and
+  // encoded in `out_dtype`; `w0` is the module's m x n weight, row-major, left unchanged.
+  //  * low rank: each element is fl32(w0 + lambda * P) evaluated in double. For lambda = 1 that
+  //    is fl32(w0 + P) exactly (double has more than 2 x 24 + 2 bits, so rounding twice is
+  //    rounding once), the value the fold gave when it accumulated into W0 inside the GEMM.
+  //  * dense: fl32(w0 + fl32(lambda * dW)).
+  Buffer fold(std::span<const float> w0, const ExpertBank& bank, const BankModule& module, double lambda, Dtype out_dtype) const;
+
+ private:
+  const ModuleUpdate& update_;
+  Eigen::Index rows_, cols_;
+  std::unique_ptr<float[]> product_;  // P, row-major; null for a dense update
+};
 
 }  // namespace pwmerge::detail

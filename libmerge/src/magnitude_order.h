@@ -3,9 +3,9 @@
 // ascending. Being total, it makes "the entries at positions [first, last)" one set everywhere.
 //
 // A band is found in linear time without ordering entries: the magnitude at a boundary position
-// comes from a selection over a copy of the magnitudes (nth_element on plain doubles), and the
-// entry that holds that position among equal magnitudes from one scan in flat order. The band is
-// then a stateless test on (flat index, magnitude), so a caller can scan its matrix again, in any
+// comes from a radix selection over the magnitudes' bit patterns (magnitude_at), and the entry
+// that holds that position among equal magnitudes from one scan in flat order. The band is then
+// a stateless test on (flat index, magnitude), so a caller can scan its matrix again, in any
 // order, without keeping the selected entries (the two passes of a streamed consensus).
 #pragma once
 
@@ -13,12 +13,26 @@
 
 #include <Eigen/Dense>
 
-#include <algorithm>
 #include <cmath>
-#include <functional>
+#include <cstdint>
+#include <span>
 #include <vector>
 
 namespace pwmerge::detail {
+
+// Position k (0-based) of `magnitudes` in descending order: its value, and how many entries are
+// strictly larger. Exact, and independent of the entries' order. The magnitudes are |x| of
+// finite doubles: non-negative, so their IEEE bit patterns order as unsigned integers do. The
+// selection runs on those patterns, 12 bits at a time from the top (sign and exponent first):
+// a histogram pass finds the digit holding position k, the entries with that digit become the
+// candidates, and the next digit narrows them, until few are left to select among directly.
+// About two passes over the input in all, where nth_element over doubles took several with
+// unpredictable branches (14% of a 36-expert TIES merge).
+struct RankedMagnitude {
+  double magnitude = 0;
+  Eigen::Index larger = 0;
+};
+RankedMagnitude magnitude_at(std::span<const double> magnitudes, Eigen::Index k);
 
 class MagnitudeBand {
  public:
@@ -27,9 +41,8 @@ class MagnitudeBand {
     PWM_ASSERT(first >= 0 && first <= last && last <= x.size());
     std::vector<double> magnitudes(static_cast<std::size_t>(x.size()));
     for (Eigen::Index i = 0; i < x.size(); ++i) magnitudes[static_cast<std::size_t>(i)] = std::abs(x.data()[i]);
-    end_ = boundary(x, magnitudes, x.size(), last);
-    // The `last` largest magnitudes are now magnitudes[0, last): position `first` lies among them.
-    begin_ = first == last ? end_ : boundary(x, magnitudes, last, first);
+    end_ = boundary(x, magnitudes, last);
+    begin_ = first == last ? end_ : boundary(x, magnitudes, first);
   }
 
   // Whether entry (i, j), of magnitude `magnitude`, lies in the band.
@@ -41,10 +54,9 @@ class MagnitudeBand {
   // The band's entries of `x` (the matrix it was found on) in place, the rest 0.
   Eigen::MatrixXd select(const Eigen::MatrixXd& x) const {
     PWM_ASSERT(x.cols() == cols_);
-    Eigen::MatrixXd kept = Eigen::MatrixXd::Zero(x.rows(), x.cols());
+    Eigen::MatrixXd kept(x.rows(), x.cols());  // every entry assigned below
     for (Eigen::Index j = 0; j < x.cols(); ++j)
-      for (Eigen::Index i = 0; i < x.rows(); ++i)
-        if (contains(i, j, std::abs(x(i, j)))) kept(i, j) = x(i, j);
+      for (Eigen::Index i = 0; i < x.rows(); ++i) kept(i, j) = contains(i, j, std::abs(x(i, j))) ? x(i, j) : 0.0;
     return kept;
   }
 
@@ -61,31 +73,8 @@ class MagnitudeBand {
     }
   };
 
-  // `magnitudes[0, count)` holds the `count` largest magnitudes of `x` (all of them for the first
-  // call); reorders that prefix. k < count unless k is 0 or the whole matrix.
-  static Boundary boundary(const Eigen::MatrixXd& x, std::vector<double>& magnitudes, Eigen::Index count, Eigen::Index k) {
-    Boundary b;
-    if (k == 0 || k == x.size()) {
-      b.kind = k == 0 ? Boundary::Kind::kNothing : Boundary::Kind::kEverything;
-      return b;
-    }
-    PWM_ASSERT(k < count);
-    const auto begin = magnitudes.begin();
-    std::nth_element(begin, begin + k, begin + count, std::greater<>());
-    b.magnitude = magnitudes[static_cast<std::size_t>(k)];
-    // Everything larger sits before position k; the rest of the first k are ties, and the entry
-    // at k is the next tie in flat order.
-    const auto larger = std::count_if(begin, begin + k, [&](double m) { return m > b.magnitude; });
-    const auto ties_before = static_cast<std::size_t>(k - static_cast<Eigen::Index>(larger));
-    std::vector<Eigen::Index> ties;
-    for (Eigen::Index j = 0; j < x.cols(); ++j)
-      for (Eigen::Index i = 0; i < x.rows(); ++i)
-        if (std::abs(x(i, j)) == b.magnitude) ties.push_back(i * x.cols() + j);
-    PWM_ASSERT(ties_before < ties.size());
-    std::nth_element(ties.begin(), ties.begin() + static_cast<std::ptrdiff_t>(ties_before), ties.end());
-    b.flat = ties[ties_before];
-    return b;
-  }
+  // `magnitudes` are |x| in x's (column-major) storage order.
+  static Boundary boundary(const Eigen::MatrixXd& x, const std::vector<double>& magnitudes, Eigen::Index k);
 
   Eigen::Index cols_;
   Boundary begin_, end_;

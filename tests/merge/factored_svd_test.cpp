@@ -12,7 +12,13 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <bit>
+#include <cmath>
+#include <cstdint>
 #include <numeric>
+#include <random>
+#include <utility>
+#include <vector>
 
 namespace pwmerge::test {
 namespace {
@@ -139,6 +145,42 @@ TEST(MagnitudeBand, EqualsAFullSortInTheStrictOrderWithManyTies) {
   // magnitude_band and magnitude_trim are the public faces of the same selection.
   EXPECT_EQ(magnitude_band(x, 4, 9), sorted_band(x, 4, 13));
   EXPECT_EQ(magnitude_trim(x, 0.3), sorted_band(x, 0, 10));
+}
+
+// magnitude_at against a full sort, on inputs large enough for its histogram passes: spread over
+// many exponents (with zeros and subnormals), all in one exponent and differing only in the
+// lowest mantissa bits (every digit below the top one is needed), and all equal.
+TEST(MagnitudeAt, EqualsTheSortedPositionOnInputsThatReachEveryDigit) {
+  std::mt19937_64 rng(7);
+  std::vector<std::vector<double>> inputs(3);
+  std::uniform_real_distribution<double> unit(-1.0, 1.0);
+  for (int i = 0; i < 20000; ++i) {
+    const double v = std::ldexp(unit(rng), static_cast<int>(rng() % 80) - 40);
+    inputs[0].push_back(i % 97 == 0 ? 0.0 : i % 89 == 0 ? 5e-320 : i % 7 == 0 ? std::round(v * 8) / 8 : v);
+  }
+  for (int i = 0; i < 20000; ++i) inputs[1].push_back(std::bit_cast<double>(std::bit_cast<std::uint64_t>(1.5) + (rng() % 5000)));
+  inputs[2].assign(9000, 0.25);
+  for (auto& in : inputs) {
+    for (double& v : in) v = std::abs(v);
+    std::vector<double> sorted = in;
+    std::sort(sorted.begin(), sorted.end(), std::greater<>());
+    for (const std::size_t k : {std::size_t{0}, std::size_t{1}, in.size() / 5, in.size() / 2, in.size() - 1}) {
+      const detail::RankedMagnitude r = detail::magnitude_at(in, static_cast<Eigen::Index>(k));
+      EXPECT_EQ(std::bit_cast<std::uint64_t>(r.magnitude), std::bit_cast<std::uint64_t>(sorted[k])) << k;
+      EXPECT_EQ(r.larger, std::count_if(in.begin(), in.end(), [&](double m) { return m > sorted[k]; })) << k;
+    }
+  }
+}
+
+TEST(MagnitudeBand, EqualsAFullSortOnALargeMatrixWithTies) {
+  // 90 x 110 entries: the radix selection's histogram route, with exact ties (values rounded to
+  // eighths) across band boundaries.
+  std::mt19937_64 rng(11);
+  std::normal_distribution<double> normal;
+  Eigen::MatrixXd x(90, 110);
+  for (Eigen::Index i = 0; i < x.size(); ++i) x.data()[i] = i % 3 == 0 ? std::round(normal(rng) * 8) / 8 : normal(rng);
+  for (const auto& [first, last] : std::vector<std::pair<Eigen::Index, Eigen::Index>>{{0, 1980}, {0, 9899}, {150, 4000}, {4000, 4001}, {0, x.size()}})
+    EXPECT_EQ(detail::MagnitudeBand(x, first, last).select(x), sorted_band(x, first, last)) << first << ".." << last;
 }
 
 }  // namespace
