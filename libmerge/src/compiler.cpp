@@ -90,9 +90,13 @@ std::int64_t planned_rank(const BankModule& module, const CompileRequest& reques
   return options.out_rank ? std::min(rank, *options.out_rank) : rank;
 }
 
-// Per-variant bytes of one module: folded tensors (checkpoint) or factor pairs (adapter).
+// Per-variant bytes of one module: folded tensors (checkpoint) or factor pairs (adapter). A
+// sweep's checkpoint keeps W0 and the update instead (8 bytes a weight, not 2 per lambda), and
+// each variant's writer folds its own (Compilation::write_checkpoints).
 struct ModuleResult {
-  std::vector<Buffer> tensors;  // checkpoint: one per variant
+  std::vector<Buffer> tensors;  // checkpoint of one lambda
+  std::unique_ptr<float[]> w0;  // checkpoint sweep: W0 and the term every lambda folds
+  std::optional<FoldTerm> term;
   std::vector<std::pair<std::vector<std::byte>, std::vector<std::byte>>> factors;  // adapter: (A, B) per variant
   ModuleReport report;
 };
@@ -128,8 +132,12 @@ class Compilation {
       require_cache_outside(options.hash_cache, options.out_dir, request);
       hash_cache_.emplace(options.hash_cache);
     }
-    // A sweep holds one result per value for every module in flight: keep fewer in flight.
-    // Dense m x n updates (weight-space merges): one per worker.
+    // A sweep's writers run on threads of their own, as many as the workers (their fold buffers
+    // are thread_local: they go with the pool).
+    if (request.lambdas.size() > 1) writer_pool_.emplace(std::min<std::size_t>(request.lambdas.size(), pool_.size()));
+    // Modules in flight: a sweep's result holds W0 and the update's product as float (8 bytes a
+    // weight) while its writers fold, so fewer of them; dense m x n double updates (weight-space
+    // merges): one per worker.
     window_ = request.merge->dense_updates()  ? pool_.size()
               : request.lambdas.size() > 1 ? pool_.size() + 1
                                            : 2 * static_cast<std::size_t>(pool_.size());
@@ -201,13 +209,31 @@ class Compilation {
     digests_[destination] = write_text_file_hashed(destination, content);
   }
 
+  // step(v) for every variant of a sweep. Each variant's file is written and hashed in order by
+  // its own writer; the writers are independent, so with several variants they run side by side
+  // on writer_pool_ (copying into the page cache and SHA-256 were one thread's serial work, most
+  // of a sweep). Waits for every step before returning or rethrowing the first error.
+  template <typename Step>
+  void for_each_variant(Step&& step) {
+    if (!writer_pool_) {
+      for (std::size_t v = 0; v < variants_.size(); ++v) step(v);
+      return;
+    }
+    std::vector<std::future<void>> steps;
+    steps.reserve(variants_.size());
+    for (std::size_t v = 0; v < variants_.size(); ++v) steps.push_back(writer_pool_->submit([&step, v] { step(v); }));
+    for (auto& f : steps) f.wait();
+    for (auto& f : steps) f.get();
+  }
+
   void tick() {
     ++done_modules_;
     if (progress_) progress_(done_modules_, request_.bank->modules().size());
   }
 
   // W0 is read and decoded once per module, and the update's product formed once, whatever the
-  // number of lambdas: each variant is one pass over both (FoldTerm).
+  // number of lambdas: each variant is one pass over both (FoldTerm), by the worker for a single
+  // lambda, by each variant's writer in a sweep.
   // std::bad_alloc names nothing; a module that does not fit in memory is named with its size.
   template <typename F>
   static ModuleResult naming_memory_failures(const BankModule& module, F&& work) {
@@ -231,15 +257,18 @@ class Compilation {
     throw_if_cancelled();
     const auto hold = budget_.hold(request_.merge->working_set_bytes(module));
     throw_if_cancelled();
-    const ModuleUpdate update = request_.merge->update(module);
+    ModuleUpdate update = request_.merge->update(module);
     if (request_.observe_update) request_.observe_update(module, update);
-    const std::size_t numel = module.rows * module.cols;
-    const std::unique_ptr<float[]> w0 = read_weights(*request_.base, module);
-    const FoldTerm term(module, update);  // shared by every lambda
     ModuleResult r;
-    for (const auto& v : variants_) r.tensors.push_back(term.fold(std::span<const float>(w0.get(), numel), *request_.bank, module, v.lambda, dtype));
     r.report = {module.module, update.is_dense() ? static_cast<std::int64_t>(std::min(module.rows, module.cols)) : update.low_rank.rank(),
                 0.0, update.diagnostics};
+    r.w0 = read_weights(*request_.base, module);
+    r.term.emplace(module, std::move(update));
+    if (variants_.size() == 1) {
+      r.tensors.push_back(r.term->fold(std::span<const float>(r.w0.get(), module.rows * module.cols), *request_.bank, module, variants_[0].lambda, dtype));
+      r.w0.reset();
+      r.term.reset();
+    }
     return r;
   }
 
@@ -302,19 +331,30 @@ class Compilation {
         const TensorInfo& t = shard.tensors()[i];
         if (plan.merged[i]) {
           ModuleResult result = ahead.take(next_job++);
-          for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(t.name, result.tensors[v].span());
+          if (result.term) {
+            const BankModule& module = *plan.merged[i];
+            const Dtype dtype = plan.tensors[i].dtype;  // the output's
+            const std::span<const float> w0(result.w0.get(), module.rows * module.cols);
+            for_each_variant([&](std::size_t v) {
+              // One buffer per writer thread, reused from module to module.
+              thread_local std::vector<std::byte> folded;
+              folded.resize(w0.size() * (dtype_bits(dtype) / 8));
+              result.term->fold(w0, folded, *request_.bank, module, variants_[v].lambda, dtype);
+              writers[v]->write_tensor(t.name, folded);
+            });
+          } else {
+            writers.front()->write_tensor(t.name, result.tensors.front().span());
+          }
           report_.merged_tensors += 1;
           report_.modules.push_back(std::move(result.report));
           tick();
         } else {
-          for (auto& w : writers) w->copy_tensor(t.name, shard, t);
+          for_each_variant([&](std::size_t v) { writers[v]->copy_tensor(t.name, shard, t); });
           report_.copied_tensors += 1;
         }
       }
-      for (std::size_t v = 0; v < writers.size(); ++v) {
-        writers[v]->finish();
-        digests_[path_in(stage, variants_[v], shard_name)] = writers[v]->sha256();
-      }
+      for_each_variant([&](std::size_t v) { writers[v]->finish(); });
+      for (std::size_t v = 0; v < writers.size(); ++v) digests_[path_in(stage, variants_[v], shard_name)] = writers[v]->sha256();
     }
     if (base.sharded()) {
       const std::string index_source = (fs::path(base.folder()) / kIndexFileName).string();
@@ -545,6 +585,7 @@ class Compilation {
   std::unordered_map<std::string, std::string> digests_;  // absolute path -> sha256
   std::vector<std::pair<std::string, std::string>> copies_;  // (source, destination) copied verbatim
   CompileReport report_;
+  std::optional<detail::ThreadPool> writer_pool_;  // a sweep's writers (for_each_variant)
   detail::ThreadPool pool_;  // last: see the constructor
 };
 

@@ -55,10 +55,11 @@ void require_finite(const ExpertBank& bank, const BankModule& module, std::span<
                   "': " + g(largest->scale) + ")");
 }
 
-FoldTerm::FoldTerm(const BankModule& module, const ModuleUpdate& update)
-    : update_(update), rows_(static_cast<Eigen::Index>(module.rows)), cols_(static_cast<Eigen::Index>(module.cols)) {
+FoldTerm::FoldTerm(const BankModule& module, ModuleUpdate&& update)
+    : rows_(static_cast<Eigen::Index>(module.rows)), cols_(static_cast<Eigen::Index>(module.cols)) {
   if (update.is_dense()) {
     PWM_ASSERT(update.dense.rows() == rows_ && update.dense.cols() == cols_);
+    dense_ = std::move(update.dense);
     return;
   }
   PWM_ASSERT(update.low_rank.b.rows() == rows_ && update.low_rank.a.cols() == cols_);
@@ -80,16 +81,16 @@ void add_scaled(const float* w0, const float* p, double lambda, float* out, std:
 }  // namespace
 
 // The experts' factors were checked finite when loaded; W0 is the base's own value.
-Buffer FoldTerm::fold(std::span<const float> w0, const ExpertBank& bank, const BankModule& module, double lambda, Dtype out_dtype) const {
+void FoldTerm::fold(std::span<const float> w0, std::span<std::byte> out, const ExpertBank& bank, const BankModule& module, double lambda,
+                    Dtype out_dtype) const {
   const std::size_t numel = w0.size(), width = dtype_bits(out_dtype) / 8;
-  PWM_ASSERT(numel == static_cast<std::size_t>(rows_ * cols_));
-  Buffer out(numel * width);
+  PWM_ASSERT(numel == static_cast<std::size_t>(rows_ * cols_) && out.size() == numel * width);
   if (!product_) {
     std::unique_ptr<float[]> w(new float[numel]);
-    Eigen::Map<RowMajorF>(w.get(), rows_, cols_) = Eigen::Map<const RowMajorF>(w0.data(), rows_, cols_) + (lambda * update_.dense).cast<float>();
+    Eigen::Map<RowMajorF>(w.get(), rows_, cols_) = Eigen::Map<const RowMajorF>(w0.data(), rows_, cols_) + (lambda * dense_).cast<float>();
     require_finite(bank, module, std::span<const float>(w.get(), numel), out_dtype);
-    encode_from_float(out_dtype, std::span<const float>(w.get(), numel), std::span<std::byte>(out.data.get(), out.size));
-    return out;
+    encode_from_float(out_dtype, std::span<const float>(w.get(), numel), out);
+    return;
   }
   // Chunks small enough to stay in the first-level cache between the add, the check and the
   // encoding.
@@ -106,8 +107,13 @@ Buffer FoldTerm::fold(std::span<const float> w0, const ExpertBank& bank, const B
       require_finite(bank, module, std::span<const float>(w.get(), numel), out_dtype);
       PWM_ASSERT(false);  // require_finite threw: a chunk of the same values did not pass
     }
-    encode_from_float(out_dtype, values, std::span<std::byte>(out.data.get() + at * width, len * width));
+    encode_from_float(out_dtype, values, out.subspan(at * width, len * width));
   }
+}
+
+Buffer FoldTerm::fold(std::span<const float> w0, const ExpertBank& bank, const BankModule& module, double lambda, Dtype out_dtype) const {
+  Buffer out(w0.size() * (dtype_bits(out_dtype) / 8));
+  fold(w0, std::span<std::byte>(out.data.get(), out.size), bank, module, lambda, out_dtype);
   return out;
 }
 

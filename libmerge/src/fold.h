@@ -38,21 +38,24 @@ void require_finite(const ExpertBank& bank, const BankModule& module, std::span<
 
 // The update a module's weights receive, in the form every lambda of a sweep shares: the
 // low-rank product P = fl(B A) in float, computed once (one GEMM per module, not one per
-// lambda), or the dense double update of a weight-space merge.
+// lambda), or the dense double update of a weight-space merge (moved in).
 class FoldTerm {
  public:
-  FoldTerm(const BankModule& module, const ModuleUpdate& update);
+  FoldTerm(const BankModule& module, ModuleUpdate&& update);
   // W0 + lambda dW, checked finite (and within F16's range when that is the output type) and
-  // encoded in `out_dtype`; `w0` is the module's m x n weight, row-major, left unchanged.
+  // encoded in `out_dtype` into `out` (numel elements of it); `w0` is the module's m x n weight,
+  // row-major, left unchanged.
   //  * low rank: each element is fl32(w0 + lambda * P) evaluated in double. For lambda = 1 that
   //    is fl32(w0 + P) exactly (double has more than 2 x 24 + 2 bits, so rounding twice is
   //    rounding once), the value the fold gave when it accumulated into W0 inside the GEMM.
   //  * dense: fl32(w0 + fl32(lambda * dW)).
+  void fold(std::span<const float> w0, std::span<std::byte> out, const ExpertBank& bank, const BankModule& module, double lambda,
+            Dtype out_dtype) const;
   Buffer fold(std::span<const float> w0, const ExpertBank& bank, const BankModule& module, double lambda, Dtype out_dtype) const;
 
  private:
-  const ModuleUpdate& update_;
   Eigen::Index rows_, cols_;
+  Eigen::MatrixXd dense_;             // a dense update; empty for a low-rank one
   std::unique_ptr<float[]> product_;  // P, row-major; null for a dense update
 };
 
