@@ -262,21 +262,13 @@ class Compilation {
     ModuleResult r;
     r.report = {module.module, update.is_dense() ? static_cast<std::int64_t>(std::min(module.rows, module.cols)) : update.low_rank.rank(),
                 0.0, update.diagnostics};
-    const std::size_t numel = module.rows * module.cols;
-    if (variants_.size() == 1) {
-      // The worker folds at once, in buffers it keeps from module to module (a worker's, freed
-      // with the pool): fresh pages for every module's W0 and P were most of a compile's
-      // system time.
-      thread_local std::vector<float> w0, product;
-      w0.resize(numel);
-      read_weights(*request_.base, module, w0);
-      const FoldTerm term(module, std::move(update), &product);
-      r.tensors.push_back(term.fold(w0, *request_.bank, module, variants_[0].lambda, dtype));
-      return r;
-    }
-    r.w0.reset(new float[numel]);
-    read_weights(*request_.base, module, std::span<float>(r.w0.get(), numel));
+    r.w0 = read_weights(*request_.base, module);
     r.term.emplace(module, std::move(update));
+    if (variants_.size() == 1) {
+      r.tensors.push_back(r.term->fold(std::span<const float>(r.w0.get(), module.rows * module.cols), *request_.bank, module, variants_[0].lambda, dtype));
+      r.w0.reset();
+      r.term.reset();
+    }
     return r;
   }
 

@@ -12,14 +12,15 @@
 
 namespace pwmerge::detail {
 
-void read_weights(const Checkpoint& base, const BankModule& module, std::span<float> out) {
+std::unique_ptr<float[]> read_weights(const Checkpoint& base, const BankModule& module) {
+  // Uninitialised storage: decoded into at once.
   const TensorLocation& where = base.at(module.base_tensor);
   const TensorInfo& t = *where.tensor;
-  PWM_ASSERT(out.size() == static_cast<std::size_t>(t.numel()));
-  thread_local std::vector<std::byte> raw;  // the thread's own, reused from call to call
-  raw.resize(static_cast<std::size_t>(t.byte_size()));
-  base.shards()[where.shard].read_into(t, raw);
-  decode_to_float(t.dtype, raw, out);
+  std::unique_ptr<float[]> w(new float[static_cast<std::size_t>(t.numel())]);
+  const Buffer raw(static_cast<std::size_t>(t.byte_size()));
+  base.shards()[where.shard].read_into(t, std::span<std::byte>(raw.data.get(), raw.size));
+  decode_to_float(t.dtype, raw.span(), std::span<float>(w.get(), static_cast<std::size_t>(t.numel())));
+  return w;
 }
 
 namespace {
@@ -54,7 +55,7 @@ void require_finite(const ExpertBank& bank, const BankModule& module, std::span<
                   "': " + g(largest->scale) + ")");
 }
 
-FoldTerm::FoldTerm(const BankModule& module, ModuleUpdate&& update, std::vector<float>* scratch)
+FoldTerm::FoldTerm(const BankModule& module, ModuleUpdate&& update)
     : rows_(static_cast<Eigen::Index>(module.rows)), cols_(static_cast<Eigen::Index>(module.cols)) {
   if (update.is_dense()) {
     PWM_ASSERT(update.dense.rows() == rows_ && update.dense.cols() == cols_);
@@ -65,17 +66,9 @@ FoldTerm::FoldTerm(const BankModule& module, ModuleUpdate&& update, std::vector<
   const RowMajorF b = update.low_rank.b.cast<float>();
   const RowMajorF a = update.low_rank.a.cast<float>();
   const auto m = static_cast<std::size_t>(rows_), n = static_cast<std::size_t>(cols_), k = static_cast<std::size_t>(b.cols());
-  float* p = nullptr;
-  if (scratch) {
-    scratch->resize(m * n);
-    p = scratch->data();
-  } else {
-    owned_.reset(new float[m * n]);
-    p = owned_.get();
-  }
-  std::fill_n(p, m * n, 0.0f);  // the GEMM adds into it
-  gemm_accumulate_f32(m, n, k, b.data(), k, a.data(), n, p, n);
-  product_ = p;
+  product_.reset(new float[m * n]);  // the GEMM adds into it: zeroed
+  std::fill_n(product_.get(), m * n, 0.0f);
+  gemm_accumulate_f32(m, n, k, b.data(), k, a.data(), n, product_.get(), n);
 }
 
 namespace {
@@ -105,12 +98,12 @@ void FoldTerm::fold(std::span<const float> w0, std::span<std::byte> out, const E
   float chunk[kChunk];
   for (std::size_t at = 0; at < numel; at += kChunk) {
     const std::size_t len = std::min(kChunk, numel - at);
-    add_scaled(w0.data() + at, product_ + at, lambda, chunk, len);
+    add_scaled(w0.data() + at, product_.get() + at, lambda, chunk, len);
     const std::span<const float> values(chunk, len);
     if (!representable(values, out_dtype)) {
       // The error names the element by its place in the whole tensor: check the whole tensor.
       std::unique_ptr<float[]> w(new float[numel]);
-      add_scaled(w0.data(), product_, lambda, w.get(), numel);
+      add_scaled(w0.data(), product_.get(), lambda, w.get(), numel);
       require_finite(bank, module, std::span<const float>(w.get(), numel), out_dtype);
       PWM_ASSERT(false);  // require_finite threw: a chunk of the same values did not pass
     }

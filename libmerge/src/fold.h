@@ -13,7 +13,6 @@
 #include <cstddef>
 #include <memory>
 #include <span>
-#include <vector>
 
 namespace pwmerge::detail {
 
@@ -28,10 +27,9 @@ struct Buffer {
   std::span<const std::byte> span() const { return {data.get(), size}; }
 };
 
-// W0 of one module decoded to float into `out` (rows x cols elements). Read, not mapped: one
-// copy from the page cache instead of a page fault per 4 KiB; the encoded bytes pass through a
-// buffer each thread keeps from call to call.
-void read_weights(const Checkpoint& base, const BankModule& module, std::span<float> out);
+// W0 of one module decoded to float. Read, not mapped: one copy from the page cache instead
+// of a page fault per 4 KiB.
+std::unique_ptr<float[]> read_weights(const Checkpoint& base, const BankModule& module);
 
 // A merged tensor with an infinite or NaN element (or one F16 cannot hold) is never written:
 // throws kNumeric naming the module, the first such element and the expert with the largest
@@ -43,10 +41,7 @@ void require_finite(const ExpertBank& bank, const BankModule& module, std::span<
 // lambda), or the dense double update of a weight-space merge (moved in).
 class FoldTerm {
  public:
-  // P is formed in `scratch` when one is given (a buffer the caller reuses from module to
-  // module: fresh pages for every module's P cost a compile more system time than the GEMM
-  // saved), else in storage of the term's own. The term must not outlive `scratch`.
-  FoldTerm(const BankModule& module, ModuleUpdate&& update, std::vector<float>* scratch = nullptr);
+  FoldTerm(const BankModule& module, ModuleUpdate&& update);
   // W0 + lambda dW, checked finite (and within F16's range when that is the output type) and
   // encoded in `out_dtype` into `out` (numel elements of it); `w0` is the module's m x n weight,
   // row-major, left unchanged.
@@ -60,9 +55,8 @@ class FoldTerm {
 
  private:
   Eigen::Index rows_, cols_;
-  Eigen::MatrixXd dense_;           // a dense update; empty for a low-rank one
-  std::unique_ptr<float[]> owned_;  // P's storage when no scratch was given
-  const float* product_ = nullptr;  // P, row-major; null for a dense update
+  Eigen::MatrixXd dense_;             // a dense update; empty for a low-rank one
+  std::unique_ptr<float[]> product_;  // P, row-major; null for a dense update
 };
 
 }  // namespace pwmerge::detail

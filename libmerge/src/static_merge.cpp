@@ -105,9 +105,7 @@ ModuleUpdate StaticMerge::update(const BankModule& module) const {
   Eigen::MatrixXd w0;
   if (method_info(options_.method).needs_base) {
     const auto m = static_cast<Eigen::Index>(module.rows), n = static_cast<Eigen::Index>(module.cols);
-    detail::RowMajorF w(m, n);
-    detail::read_weights(*base_, module, std::span<float>(w.data(), static_cast<std::size_t>(w.size())));
-    w0 = w.cast<double>();
+    w0 = Eigen::Map<const detail::RowMajorF>(detail::read_weights(*base_, module).get(), m, n).cast<double>();
   }
   out.dense = apply_method(options_, dense, weights, experts, module.module, &out.diagnostics, w0.size() ? &w0 : nullptr);
   return out;
