@@ -10,20 +10,21 @@
 #
 # BANK is a `pwmerge synth --profile gr00t-n1.5 --experts 18 --layout all-linear --rank 8
 # --base-dtype bf16` folder (base/ and experts/). Environment: BEFORE (required), AFTER (default
-# build/cli/pwmerge), ROUNDS (default 2), THREADS (default 0), SWEEP=0 skips the two sweeps.
+# build/cli/pwmerge), ROUNDS (default 2), THREADS (default 0), SWEEP=0 skips the two sweeps,
+# KEEP=1 keeps WORK_DIR. Needs about 25 GB free for the ten copies.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 bank="${1:?usage: BEFORE=old/pwmerge $0 BANK [WORK_DIR]}"
 work="${2:-/tmp/pwmerge-pairs}"
 before="${BEFORE:?set BEFORE to the pwmerge binary to compare against}"
-after="${AFTER:-$here/../build/cli/pwmerge}"
+pwmerge="${AFTER:-$here/../build/cli/pwmerge}"
 threads="${THREADS:-0}"
 [[ -d "$bank/base" && -d "$bank/experts" ]] || { echo "$0: $bank has no base/ and experts/" >&2; exit 2; }
-for bin in "$before" "$after"; do [[ -x "$bin" ]] || { echo "$0: no pwmerge binary at $bin" >&2; exit 2; }; done
-[[ -e "$work" ]] && { echo "$0: $work exists; remove it or pass another folder" >&2; exit 2; }
-mkdir -p "$work"
-trap 'rm -rf "$work"' EXIT
+[[ -x "$before" ]] || { echo "$0: no pwmerge binary at $before" >&2; exit 2; }
+# shellcheck source=measure.sh
+source "$here/measure.sh"
+prepare_work 25000  # ten checkpoints of the base at once
 
 run() {
   local name="$1"; shift
@@ -37,7 +38,7 @@ run() {
 both() {  # both NAME ARGS...: the same pwmerge command with each build
   local name="$1"; shift
   run "before: $name" "$before" "$@" --out "$work/out" --threads "$threads"
-  run "after: $name" "$after" "$@" --out "$work/out" --threads "$threads"
+  run "after: $name" "$pwmerge" "$@" --out "$work/out" --threads "$threads"
 }
 
 echo "| run | wall (s) | user (s) | sys (s) | max RSS (KB) |"
