@@ -3,8 +3,10 @@
 #include <pwmerge/cancel.h>
 #include <pwmerge/error.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <future>
@@ -21,20 +23,15 @@ namespace pwmerge {
 namespace fs = std::filesystem;
 namespace {
 
-constexpr std::size_t kBufferBytes = 1 << 20;
+// Writes go through one aligned buffer of kBufferBytes and leave it whole, at offsets that are
+// multiples of it: the sizes and addresses O_DIRECT asks for (kDirectAlign covers 512-byte and
+// 4 KiB sectors).
+constexpr std::size_t kDirectAlign = 4096;
+constexpr std::size_t kBufferBytes = 4 << 20;
+static_assert(kBufferBytes % kDirectAlign == 0);
 constexpr std::size_t kParallelHashBytes = 4 << 20;
 
 std::string errno_text() { return std::strerror(errno); }
-
-void write_all(int fd, const std::byte* data, std::size_t size, const std::string& path) {
-  while (size > 0) {
-    const ssize_t n = ::write(fd, data, size);
-    if (n < 0 && errno == EINTR) continue;
-    if (n < 0) throw_error(ErrorCategory::kIo, path, "write failed: " + errno_text());
-    data += n;
-    size -= static_cast<std::size_t>(n);
-  }
-}
 
 void fsync_path(const std::string& path, bool directory) {
   const detail::UniqueFd fd(::open(path.c_str(), (directory ? O_RDONLY | O_DIRECTORY : O_RDONLY) | O_CLOEXEC));
@@ -44,10 +41,23 @@ void fsync_path(const std::string& path, bool directory) {
 
 }  // namespace
 
+void OutputFile::FreeBuffer::operator()(std::byte* p) const { std::free(p); }
+
 OutputFile::OutputFile(std::string path) : path_(std::move(path)), hasher_(std::make_unique<Sha256>()) {
-  fd_ = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  constexpr int kFlags = O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC;
+  fd_ = ::open(path_.c_str(), kFlags | O_DIRECT, 0644);
+  direct_ = fd_ >= 0;
+  // EINVAL: the filesystem has no direct I/O (tmpfs, ext4 with data=journal); write through the
+  // page cache there.
+  if (fd_ < 0 && errno == EINVAL) fd_ = ::open(path_.c_str(), kFlags, 0644);
   if (fd_ < 0) throw_error(ErrorCategory::kIo, path_, "cannot create: " + errno_text());
-  buffer_.reserve(kBufferBytes);
+  buffer_.reset(static_cast<std::byte*>(std::aligned_alloc(kDirectAlign, kBufferBytes)));
+  if (!buffer_) {
+    ::close(fd_);
+    ::unlink(path_.c_str());
+    fd_ = -1;
+    throw std::bad_alloc();
+  }
 }
 
 OutputFile::~OutputFile() {
@@ -55,42 +65,67 @@ OutputFile::~OutputFile() {
   if (!finished_) ::unlink(path_.c_str());
 }
 
-void OutputFile::flush_buffer() {
-  write_all(fd_, reinterpret_cast<const std::byte*>(buffer_.data()), buffer_.size(), path_);
-  buffer_.clear();
+void OutputFile::through_page_cache() {
+  if (!direct_) return;
+  const int flags = ::fcntl(fd_, F_GETFL);
+  if (flags < 0 || ::fcntl(fd_, F_SETFL, flags & ~O_DIRECT) != 0) throw_error(ErrorCategory::kIo, path_, "cannot leave direct I/O: " + errno_text());
+  direct_ = false;
 }
 
-void OutputFile::hash(std::span<const std::byte> bytes) {
-  if (hasher_) hasher_->update(bytes);
+void OutputFile::write_at_end(const std::byte* data, std::size_t size) {
+  std::size_t done = 0;
+  while (done < size) {
+    const ssize_t n = ::pwrite(fd_, data + done, size - done, static_cast<off_t>(on_disk_ + done));
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0 && errno == EINVAL && direct_) {
+      // Opened for direct I/O but refused at the first write (some filesystems check only then).
+      through_page_cache();
+      continue;
+    }
+    if (n < 0) throw_error(ErrorCategory::kIo, path_, "write failed: " + errno_text());
+    done += static_cast<std::size_t>(n);
+  }
+  on_disk_ += size;
+}
+
+void OutputFile::flush_buffer() {
+  if (filled_ == 0) return;
+  // A partial block can only go through the page cache; it is the end of the file or of the
+  // part before a kernel copy, so nothing is written directly after it.
+  if (filled_ % kDirectAlign != 0) through_page_cache();
+  write_at_end(buffer_.get(), filled_);
+  filled_ = 0;
+}
+
+void OutputFile::buffer(const std::byte* data, std::size_t size) {
+  while (size > 0) {
+    const std::size_t take = std::min(size, kBufferBytes - filled_);
+    std::memcpy(buffer_.get() + filled_, data, take);
+    filled_ += take;
+    data += take;
+    size -= take;
+    if (filled_ == kBufferBytes) flush_buffer();
+  }
 }
 
 void OutputFile::write(std::span<const std::byte> bytes) {
   PWM_ASSERT(fd_ >= 0);
   written_ += bytes.size();
-  if (buffer_.size() + bytes.size() <= kBufferBytes) {
-    hash(bytes);
-    buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+  if (!hasher_ || bytes.size() < kParallelHashBytes) {
+    if (hasher_) hasher_->update(bytes);
+    buffer(bytes.data(), bytes.size());
     return;
   }
-  flush_buffer();
-  if (bytes.size() < kBufferBytes) {
-    hash(bytes);
-    buffer_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
-  } else if (!hasher_ || bytes.size() < kParallelHashBytes) {
-    hash(bytes);
-    write_all(fd_, bytes.data(), bytes.size(), path_);
-  } else {
-    // A large tensor: hashing it and copying it into the page cache both only read `bytes`,
-    // so they overlap (bytes still reach the hash in file order: everything before is hashed).
-    std::future<void> hashing = std::async(std::launch::async, [this, bytes] { hasher_->update(bytes); });
-    try {
-      write_all(fd_, bytes.data(), bytes.size(), path_);
-    } catch (...) {
-      hashing.wait();
-      throw;
-    }
-    hashing.get();
+  // A large tensor: hashing it and writing it both only read `bytes`, so they overlap (bytes
+  // still reach the hash in file order: everything before is hashed).
+  std::future<void> hashing = std::async(std::launch::async, [this, bytes] { hasher_->update(bytes); });
+  try {
+    buffer(bytes.data(), bytes.size());
+  } catch (...) {
+    hashing.wait();
+    throw;
   }
+  hashing.get();
 }
 
 void OutputFile::write(std::string_view text) {
@@ -100,7 +135,8 @@ void OutputFile::write(std::string_view text) {
 void OutputFile::append_from_file(const std::string& source_path, std::uint64_t offset, std::uint64_t length) {
   PWM_ASSERT(fd_ >= 0);
   flush_buffer();
-  hasher_.reset();  // the kernel copies these bytes; they are never seen here
+  through_page_cache();  // the kernel's copy, and the rest of the file, go through the page cache
+  hasher_.reset();       // the kernel copies these bytes; they are never seen here
   const detail::UniqueFd in(::open(source_path.c_str(), O_RDONLY | O_CLOEXEC));
   if (in.fd < 0) throw_error(ErrorCategory::kIo, source_path, "cannot open for reading: " + errno_text());
   auto in_offset = static_cast<off64_t>(offset);
@@ -110,7 +146,8 @@ void OutputFile::append_from_file(const std::string& source_path, std::uint64_t 
   constexpr std::uint64_t kStep = 64ull << 20;
   while (left > 0 && !fallback) {
     throw_if_cancelled();
-    const ssize_t n = ::copy_file_range(in.fd, &in_offset, fd_, nullptr, std::min(left, kStep), 0);
+    auto out_offset = static_cast<off64_t>(on_disk_);
+    const ssize_t n = ::copy_file_range(in.fd, &in_offset, fd_, &out_offset, std::min(left, kStep), 0);
     if (n < 0 && errno == EINTR) continue;
     if (n < 0 && (errno == EXDEV || errno == ENOSYS || errno == EOPNOTSUPP || errno == EINVAL)) {
       fallback = true;
@@ -120,16 +157,16 @@ void OutputFile::append_from_file(const std::string& source_path, std::uint64_t 
     if (n == 0)
       throw_error(ErrorCategory::kIo, source_path,
                   "file ended before byte " + std::to_string(offset + length) + "; it changed during the merge");
+    on_disk_ += static_cast<std::uint64_t>(n);
     left -= static_cast<std::uint64_t>(n);
   }
-  std::vector<std::byte> chunk(fallback ? kBufferBytes : 0);
   while (left > 0) {
     throw_if_cancelled();
-    const ssize_t n = ::pread(in.fd, chunk.data(), std::min<std::uint64_t>(left, chunk.size()), in_offset);
+    const ssize_t n = ::pread(in.fd, buffer_.get(), std::min<std::uint64_t>(left, kBufferBytes), in_offset);
     if (n < 0 && errno == EINTR) continue;
     if (n <= 0)
       throw_error(ErrorCategory::kIo, source_path, n < 0 ? "read failed: " + errno_text() : "unexpected end of file; it changed during the merge");
-    write_all(fd_, chunk.data(), static_cast<std::size_t>(n), path_);
+    write_at_end(buffer_.get(), static_cast<std::size_t>(n));
     in_offset += n;
     left -= static_cast<std::uint64_t>(n);
   }

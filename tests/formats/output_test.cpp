@@ -3,13 +3,19 @@
 
 #include <pwmerge/error.h>
 #include <pwmerge/formats/output.h>
+#include <pwmerge/formats/sha256.h>
 
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <filesystem>
+#include <fstream>
+#include <optional>
 #include <string>
 #include <vector>
+
+#include <fcntl.h>
+#include <unistd.h>
 
 namespace pwmerge::test {
 namespace fs = std::filesystem;
@@ -124,6 +130,101 @@ TEST(OutputFile, AppendFromFileCopiesARange) {
   expected.push_back(std::byte{'Y'});
   expected.insert(expected.end(), source.end() - 3, source.end());
   EXPECT_EQ(read_file(dir / "dst.bin"), expected);
+}
+
+// Whether this process's open descriptor of `path` has O_DIRECT set, read from the kernel's
+// own account of it (/proc/self/fdinfo); nullopt when no descriptor of `path` is open.
+std::optional<bool> open_with_direct_io(const std::string& path) {
+  for (const auto& entry : fs::directory_iterator("/proc/self/fd")) {
+    std::error_code ec;
+    if (fs::read_symlink(entry.path(), ec) != fs::path(path) || ec) continue;
+    std::ifstream info("/proc/self/fdinfo/" + entry.path().filename().string());
+    for (std::string key; info >> key;)
+      if (key == "flags:") {
+        std::string octal;
+        info >> octal;
+        return (std::stoul(octal, nullptr, 8) & O_DIRECT) != 0;
+      }
+  }
+  return std::nullopt;
+}
+
+// Whether the filesystem holding `folder` opens files for direct I/O at all.
+bool takes_direct_io(const std::string& folder) {
+  const std::string probe = folder + "/direct-io-probe";
+  const int fd = ::open(probe.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_DIRECT, 0644);
+  if (fd < 0) return false;
+  ::close(fd);
+  ::unlink(probe.c_str());
+  return true;
+}
+
+std::vector<std::byte> concatenated(const std::vector<std::vector<std::byte>>& parts) {
+  std::vector<std::byte> out;
+  for (const auto& p : parts) out.insert(out.end(), p.begin(), p.end());
+  return out;
+}
+
+TEST(OutputFile, WritesFullBuffersDirectlyAndKeepsEveryByteAndTheDigest) {
+  TempDir dir;
+  const std::string folder = fs::canonical(dir.path()).string();
+  if (!takes_direct_io(folder)) GTEST_SKIP() << folder << " refuses O_DIRECT; the page-cache route is tested below";
+  // 3 MiB, 3 bytes, 5 MiB + 3 (hashed beside the copy), three 4 KiB blocks, 1 byte: buffers of
+  // 4 MiB fill across writes, and the file ends in a partial block.
+  const std::vector<std::vector<std::byte>> parts = {noise(3u << 20, 5), noise(3, 6), noise((5u << 20) + 3, 7), noise(3 * 4096, 8), noise(1, 9)};
+  const std::string path = folder + "/direct.bin";
+  std::string digest;
+  {
+    OutputFile f(path);
+    for (std::size_t i = 0; i < 3; ++i) f.write(parts[i]);
+    EXPECT_EQ(open_with_direct_io(path), std::optional<bool>(true));  // two full buffers are on the device
+    for (std::size_t i = 3; i < parts.size(); ++i) f.write(parts[i]);
+    f.finish();
+    digest = f.sha256();
+  }
+  const std::vector<std::byte> expected = concatenated(parts);
+  EXPECT_EQ(read_file(path), expected);
+  EXPECT_EQ(digest, sha256_hex(expected));
+}
+
+TEST(OutputFile, AKernelCopyAfterDirectWritesContinuesThroughThePageCache) {
+  TempDir dir;
+  const std::string folder = fs::canonical(dir.path()).string();
+  if (!takes_direct_io(folder)) GTEST_SKIP() << folder << " refuses O_DIRECT";
+  const auto source = noise(2u << 20, 10);
+  write_file(folder + "/src.bin", source);
+  const auto head = noise((9u << 20) + 5, 11), tail = noise(5u << 20, 12);
+  const std::string path = folder + "/mixed.bin";
+  {
+    OutputFile f(path);
+    f.write(head);
+    f.append_from_file(folder + "/src.bin", 17, source.size() - 17);
+    EXPECT_EQ(open_with_direct_io(path), std::optional<bool>(false));
+    f.write(tail);
+    f.finish();
+  }
+  std::vector<std::byte> expected = head;
+  expected.insert(expected.end(), source.begin() + 17, source.end());
+  expected.insert(expected.end(), tail.begin(), tail.end());
+  EXPECT_EQ(read_file(path), expected);
+}
+
+TEST(OutputFile, WhereDirectIoIsRefusedTheFileGoesThroughThePageCache) {
+  // /dev/shm is tmpfs on Linux, which has no direct I/O.
+  if (!fs::is_directory("/dev/shm") || takes_direct_io("/dev/shm")) GTEST_SKIP() << "no tmpfs at /dev/shm that refuses O_DIRECT";
+  const std::string path = "/dev/shm/pwmerge-output-test-" + std::to_string(::getpid());
+  const auto bytes = noise((9u << 20) + 77, 13);
+  std::string digest;
+  {
+    OutputFile f(path);
+    f.write(bytes);
+    EXPECT_EQ(open_with_direct_io(path), std::optional<bool>(false));
+    f.finish();
+    digest = f.sha256();
+  }
+  EXPECT_EQ(read_file(path), bytes);
+  EXPECT_EQ(digest, sha256_hex(bytes));
+  fs::remove(path);
 }
 
 TEST(OutputFile, AppendPastTheEndOfTheSourceIsAnIoError) {

@@ -5,6 +5,11 @@
 //    kIo naming the path), and fsyncs it in finish(). A file not finished is removed by the
 //    destructor. It hashes what it writes on the way (SHA-256), so a manifest needs no second
 //    pass over the file; sha256() is empty when part of the file was copied in the kernel.
+//  * Written bytes go to the device by direct I/O (O_DIRECT, from an aligned 4 MiB buffer)
+//    where the filesystem allows it: copying a checkpoint into the page cache cost more CPU
+//    than the disk took to write it, and a sweep writes ten. The last partial block, and
+//    everything from a kernel copy (append_from_file) on, go through the page cache; so does
+//    the whole file where direct I/O is refused (tmpfs, for one). The bytes are the same.
 //  * StagedDirectory stages a whole output folder in a hidden sibling of the destination
 //    (same filesystem, so the final rename is atomic). commit() fsyncs every staged folder and
 //    renames the stage into place; with `overwrite`, an existing destination is swapped out
@@ -45,14 +50,22 @@ class OutputFile {
   const std::string& sha256() const { return digest_; }
 
  private:
-  void flush_buffer();
-  void hash(std::span<const std::byte> bytes);
+  struct FreeBuffer {
+    void operator()(std::byte* p) const;
+  };
+  void buffer(const std::byte* data, std::size_t size);  // appends, writing each full buffer
+  void flush_buffer();                                   // writes what the buffer holds
+  void write_at_end(const std::byte* data, std::size_t size);
+  void through_page_cache();  // leaves direct I/O for the rest of the file
   std::string path_;
   std::unique_ptr<Sha256> hasher_;
   std::string digest_;
   int fd_ = -1;
-  std::uint64_t written_ = 0;
-  std::string buffer_;
+  bool direct_ = false;
+  std::uint64_t written_ = 0;  // bytes the caller gave, buffered or not
+  std::uint64_t on_disk_ = 0;  // bytes written to the file: the offset the buffer starts at
+  std::unique_ptr<std::byte[], FreeBuffer> buffer_;
+  std::size_t filled_ = 0;
   bool finished_ = false;
 };
 
