@@ -211,8 +211,8 @@ class Compilation {
 
   // step(v) for every variant of a sweep. Each variant's file is written and hashed in order by
   // its own writer; the writers are independent, so with several variants they run side by side
-  // on writer_pool_ (copying into the page cache and SHA-256 were one thread's serial work, most
-  // of a sweep). Waits for every step before returning or rethrowing the first error.
+  // on writer_pool_ (writing and hashing ten files on one thread was most of a sweep). Waits
+  // for every step before returning or rethrowing the first error.
   template <typename Step>
   void for_each_variant(Step&& step) {
     if (!writer_pool_) {
