@@ -79,8 +79,8 @@ if(PWMERGE_PYTHON)
     set(CMAKE_POSITION_INDEPENDENT_CODE ON)
     # GCC assumes under -fPIC that any exported function may be interposed at load time, so it
     # stops inlining them into their callers in the same file: bf16 encoding became a call per
-    # element, 5x slower (measured: 1.32 against 0.25 ns per element). Nothing interposes
-    # pwmerge's functions; Clang already works this way.
+    # element (measured 1.32 ns per element, 0.39 ns inlined). Nothing interposes pwmerge's
+    # functions; Clang already works this way.
     if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
       add_compile_options(-fno-semantic-interposition)
     endif()

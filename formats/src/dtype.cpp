@@ -43,8 +43,7 @@ void store(std::byte* p, T value) {
   std::memcpy(p, &value, sizeof(T));
 }
 
-// The scalar bf16 conversions, inlined into the bulk loops below (an out-of-line call per
-// element kept them from vectorising: a tenth of a checkpoint compile).
+// The scalar bf16 conversions, defined here so the bulk loops below inline them.
 inline std::uint16_t bf16_bits_of(float value) {
   const auto bits = std::bit_cast<std::uint32_t>(value);
   // Round to nearest, ties to even: add 0x7FFF plus the lowest kept bit, then truncate. NaN
@@ -57,31 +56,13 @@ inline std::uint16_t bf16_bits_of(float value) {
 }
 inline float float_of_bf16(std::uint16_t bits) { return std::bit_cast<float>(static_cast<std::uint32_t>(bits) << 16); }
 
-// The bulk bf16 encoder is compiled for AVX-512, AVX2 and the baseline and picked at load time
-// (GCC's target_clones, an ifunc): integer operations only, so every version gives the same
-// bits, and the default build stays portable (no -march). Decoding is a shift bound by memory
-// bandwidth; the baseline's SSE2 loop already keeps up.
-#define PWM_CPU_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
-
-PWM_CPU_CLONES void encode_bf16(const float* values, std::byte* out, std::size_t n) {
-  for (std::size_t i = 0; i < n; ++i) {
-    const std::uint16_t h = bf16_bits_of(values[i]);
-    std::memcpy(out + 2 * i, &h, 2);
-  }
-}
-void decode_bf16(const std::byte* bytes, float* out, std::size_t n) {
-  for (std::size_t i = 0; i < n; ++i) {
-    std::uint16_t h;
-    std::memcpy(&h, bytes + 2 * i, 2);
-    out[i] = float_of_bf16(h);
-  }
-}
-void decode_bf16(const std::byte* bytes, double* out, std::size_t n) {
-  for (std::size_t i = 0; i < n; ++i) {
-    std::uint16_t h;
-    std::memcpy(&h, bytes + 2 * i, 2);
-    out[i] = float_of_bf16(h);
-  }
+// The bulk bf16 encoder (about 12% of a sweep's samples when it was a call per element) is
+// compiled for AVX-512, AVX2 and the baseline and picked at load time (GCC's target_clones, an
+// ifunc): integer operations only, so every version gives the same bits, and the default build
+// stays portable (no -march). Decoding is a shift bound by memory bandwidth; the baseline's
+// loop keeps up.
+__attribute__((target_clones("avx512f", "avx2", "default"))) void encode_bf16(const float* values, std::byte* out, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) store<std::uint16_t>(out + 2 * i, bf16_bits_of(values[i]));
 }
 
 template <typename Out>
@@ -98,7 +79,7 @@ void decode(Dtype dtype, std::span<const std::byte> bytes, std::span<Out> out) {
       for (std::size_t i = 0; i < n; ++i) out[i] = static_cast<Out>(load<double>(p + 8 * i));
       break;
     case Dtype::kBF16:
-      decode_bf16(p, out.data(), n);
+      for (std::size_t i = 0; i < n; ++i) out[i] = float_of_bf16(load<std::uint16_t>(p + 2 * i));
       break;
     case Dtype::kF16:
       for (std::size_t i = 0; i < n; ++i) out[i] = f16_to_float(load<std::uint16_t>(p + 2 * i));

@@ -336,11 +336,14 @@ class Compilation {
             const Dtype dtype = plan.tensors[i].dtype;  // the output's
             const std::span<const float> w0(result.w0.get(), module.rows * module.cols);
             for_each_variant([&](std::size_t v) {
-              // One buffer per writer thread, reused from module to module.
-              thread_local std::vector<std::byte> folded;
-              folded.resize(w0.size() * (dtype_bits(dtype) / 8));
-              result.term->fold(w0, folded, *request_.bank, module, variants_[v].lambda, dtype);
-              writers[v]->write_tensor(t.name, folded);
+              // One buffer per writer thread, reused from module to module and grown without
+              // zero-filling (vector::resize would, whenever a larger module follows a smaller).
+              thread_local Buffer folded(0);
+              const std::size_t bytes = w0.size() * (dtype_bits(dtype) / 8);
+              if (folded.size < bytes) folded = Buffer(bytes);
+              const std::span<std::byte> out(folded.data.get(), bytes);
+              result.term->fold(w0, out, *request_.bank, module, variants_[v].lambda, dtype);
+              writers[v]->write_tensor(t.name, out);
             });
           } else {
             writers.front()->write_tensor(t.name, result.tensors.front().span());

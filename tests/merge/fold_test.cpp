@@ -117,7 +117,7 @@ TEST_F(Fold, AnElementPastTheFirstChunkIsNamedByItsPlaceInTheTensor) {
   large.low_rank.a.col(7).setConstant(100.0);
   const Caught range = catch_error([&] { folded(large, 1.0, Dtype::kF16); });
   EXPECT_NE(range.what.find("out of the F16 range at element [40, 7]"), std::string::npos) << range.what;
-  EXPECT_TRUE(catch_error([&] { folded(large, 1.0, Dtype::kBF16); }).thrown == false);
+  EXPECT_FALSE(catch_error([&] { folded(large, 1.0, Dtype::kBF16); }).thrown);  // BF16 holds 2.4e5
 }
 
 }  // namespace
