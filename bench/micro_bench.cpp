@@ -89,6 +89,22 @@ void BM_LinearMergeOfCores(benchmark::State& state) {
 }
 BENCHMARK(BM_LinearMergeOfCores)->Apply(shape_args);
 
+// TIES on the cores of K rank-8 experts (R = 8K, cores R x R of rank 8), density 0.2: the
+// elementwise part of a Core Space TIES merge, which grows as K^3 r^2 (issue 16).
+void BM_TiesOfCores(benchmark::State& state) {
+  const auto k = static_cast<int>(state.range(0));
+  const Eigen::Index r_total = Eigen::Index{kRank} * k;
+  std::vector<Eigen::MatrixXd> cores;
+  for (int t = 0; t < k; ++t) cores.push_back(random_matrix(r_total, kRank, 2 * t + 1) * random_matrix(kRank, r_total, 2 * t + 2));
+  for (auto _ : state) {
+    Eigen::MatrixXd merged = pwmerge::ties_merge(cores, 0.2, pwmerge::SignMethod::kMass, nullptr);
+    benchmark::DoNotOptimize(merged.data());
+  }
+  state.counters["entries_per_s"] = benchmark::Counter(static_cast<double>(k) * static_cast<double>(r_total * r_total),
+                                                       benchmark::Counter::kIsIterationInvariantRate);
+}
+BENCHMARK(BM_TiesOfCores)->ArgName("K")->Arg(18)->Arg(36)->Arg(72)->Unit(benchmark::kMillisecond);
+
 // For comparison: the dense weight-space mean sum_t c_t B_t A_t (what densifying tools do).
 void BM_DenseWeightSpaceMean(benchmark::State& state) {
   const auto experts = make_bank(state.range(0), state.range(1));

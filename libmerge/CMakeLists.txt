@@ -49,6 +49,9 @@ add_library(pwmerge_merge
   src/ssr.cpp
   src/ssr_calibration.cpp)
 add_library(pwmerge::merge ALIAS pwmerge_merge)
+# Loops compiled for several instruction sets (target_clones) must give one result: no fused
+# multiply-add where the source has a multiply and an add.
+set_source_files_properties(src/consensus.cpp src/magnitude_order.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 add_dependencies(pwmerge_merge pwmerge_version_header)
 set_target_properties(pwmerge_merge PROPERTIES EXPORT_NAME merge)
 target_include_directories(pwmerge_merge PUBLIC

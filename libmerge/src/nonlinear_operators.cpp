@@ -123,16 +123,20 @@ Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double d
   check_same_shape(tensors);
   PWM_ASSERT(density > 0 && density <= 1);
   const Eigen::Index numel = tensors.front().size(), keep = magnitude_keep_count(density, numel);
-  // Each trim is found once and kept as its two boundaries; the consensus votes with the
-  // trimmed matrices and then agrees with them again, so only one is held at a time.
+  // Each trim is found once, as its boundary, and applied a column at a time as the consensus
+  // takes the column: no trimmed matrix is formed. Column by column over all experts, so that
+  // the consensus's sums of a column stay in cache while every expert adds to them.
   std::vector<detail::MagnitudeBand> bands;
+  bands.reserve(tensors.size());
+  for (const auto& t : tensors) bands.emplace_back(t, 0, keep);
   ConsensusMerge consensus(tensors.front().rows(), tensors.front().cols(),
                            sign == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount, Divisor::kCount);
-  for (const auto& t : tensors) {
-    bands.emplace_back(t, 0, keep);
-    consensus.vote(bands.back().select(t), 1.0);
-  }
-  for (std::size_t i = 0; i < tensors.size(); ++i) consensus.agree(bands[i].select(tensors[i]), 1.0);
+  std::vector<double> column(static_cast<std::size_t>(tensors.front().rows()));
+  for (Eigen::Index j = 0; j < tensors.front().cols(); ++j)
+    for (std::size_t t = 0; t < tensors.size(); ++t) {
+      bands[t].select_column(tensors[t], j, column.data());
+      consensus.add_column(j, column.data(), 1.0);
+    }
   ConsensusCounts counts;
   Eigen::MatrixXd merged = consensus.result(&counts);
   if (stats) *stats = TiesStats::from_counts(keep, numel, counts.touched, counts.conflicts, counts.nonzero);

@@ -172,6 +172,39 @@ TEST(MagnitudeAt, EqualsTheSortedPositionOnInputsThatReachEveryDigit) {
   }
 }
 
+// An input whose evenly spaced sample is unlike the whole: every entry the sample takes is large
+// and the rest small, so a bracket guessed from the sample misses most positions and the radix
+// route answers them. Both routes must give the sorted position.
+TEST(MagnitudeAt, EqualsTheSortedPositionWhereTheSampleMisleads) {
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  for (const std::size_t stride : {std::size_t{19}, std::size_t{33}}) {  // 20,000 entries sample every 19th; 33,000 every 33rd
+    std::vector<double> in(stride * 1000 + stride / 2);
+    for (std::size_t i = 0; i < in.size(); ++i) in[i] = i % stride == 0 ? 1e6 + static_cast<double>(i % 7) : unit(rng) - 0.5;
+    std::vector<double> sorted(in.size());
+    std::transform(in.begin(), in.end(), sorted.begin(), [](double v) { return std::abs(v); });
+    std::sort(sorted.begin(), sorted.end(), std::greater<>());
+    for (const std::size_t k : {std::size_t{0}, std::size_t{500}, std::size_t{1200}, in.size() / 5, in.size() - 1}) {
+      const detail::RankedMagnitude r = detail::magnitude_at(in, static_cast<Eigen::Index>(k));
+      EXPECT_EQ(r.magnitude, sorted[k]) << stride << " " << k;
+      EXPECT_EQ(r.larger, std::count_if(sorted.begin(), sorted.end(), [&](double m) { return m > sorted[k]; })) << stride << " " << k;
+    }
+  }
+}
+
+// Signed entries: the selection orders magnitudes, whatever the signs.
+TEST(MagnitudeAt, OrdersMagnitudesOfSignedValues) {
+  std::mt19937_64 rng(9);
+  std::normal_distribution<double> normal;
+  std::vector<double> in(30000);
+  for (double& v : in) v = normal(rng);
+  std::vector<double> sorted(in.size());
+  std::transform(in.begin(), in.end(), sorted.begin(), [](double v) { return std::abs(v); });
+  std::sort(sorted.begin(), sorted.end(), std::greater<>());
+  for (const std::size_t k : {std::size_t{0}, std::size_t{6000}, std::size_t{29999}})
+    EXPECT_EQ(detail::magnitude_at(in, static_cast<Eigen::Index>(k)).magnitude, sorted[k]) << k;
+}
+
 TEST(MagnitudeBand, EqualsAFullSortOnALargeMatrixWithTies) {
   // 90 x 110 entries: the radix selection's histogram route, with exact ties (values rounded to
   // eighths) across band boundaries.

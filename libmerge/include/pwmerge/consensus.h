@@ -11,10 +11,13 @@
 //   kNone             sum_agree w_t X_t            (mergekit, normalize: false)
 // Entries no expert touches stay 0.
 //
-// Contract: deterministic (sums in expert order); inputs one shape (asserted), one weight each.
-// ConsensusMerge streams the same computation in two passes over the experts (vote with every
-// X_t, then agree with every X_t again, in the same order), so a caller need not hold all K
-// sparsified matrices at once: the result is bit for bit consensus_merge()'s.
+// Contract: deterministic (sums in expert order); inputs one shape (asserted), one weight each,
+// finite entries. ConsensusMerge streams the computation in one pass over the experts, so a
+// caller need not hold the K sparsified matrices, nor form them twice: for each sign of the
+// ballot it keeps the sum of the contributions that carry it, their number and their weights,
+// and the sign elected at the end picks one side. Each side adds exactly the terms the
+// definition adds (the agreeing ones), in expert order, so the result is bit for bit that of
+// voting with every X_t and then agreeing with every X_t again.
 #pragma once
 
 #include <Eigen/Dense>
@@ -36,22 +39,22 @@ struct ConsensusCounts {
 class ConsensusMerge {
  public:
   ConsensusMerge(Eigen::Index rows, Eigen::Index cols, Election election, Divisor divisor);
-  // Pass 1: each expert's X_t and w_t, in expert order.
-  void vote(const Eigen::MatrixXd& x, double weight);
-  // Pass 2, after every vote: the same X_t and w_t in the same order.
-  void agree(const Eigen::MatrixXd& x, double weight);
+  // Each expert's X_t and w_t once, in expert order.
+  void add(const Eigen::MatrixXd& x, double weight);
+  // The same a column at a time: column j of X_t in x[0, rows). Every column of every expert is
+  // added once, the experts in the same order for every column; columns in any order.
+  void add_column(Eigen::Index j, const double* x, double weight);
   Eigen::MatrixXd result(ConsensusCounts* counts) const;
 
  private:
-  double ballot(double x, double weight) const { return election_ == Election::kWeighted ? weight * x : x; }
-
+  // The ballots of one sign: sum_t w_t X_t over them, how many, and (kAgreeingWeights) sum_t w_t.
+  struct Side {
+    Eigen::MatrixXd sum, count, weight;
+  };
   Election election_;
   Divisor divisor_;
-  Eigen::MatrixXd mass_;                                 // sum_t ballot_t
-  Eigen::MatrixXi votes_;                                // sum_t sign(ballot_t)
-  Eigen::Matrix<unsigned char, Eigen::Dynamic, Eigen::Dynamic> signs_;  // bit 1: a positive ballot, bit 2: a negative one
-  Eigen::MatrixXd sum_, agreeing_weight_;
-  Eigen::MatrixXi agreeing_;
+  Eigen::MatrixXd mass_;  // sum_t ballot_t (elections by mass); empty for kUnweightedCount
+  Side positive_, negative_;
 };
 
 Eigen::MatrixXd consensus_merge(const std::vector<Eigen::MatrixXd>& sparse, const std::vector<double>& weights, Election election,
