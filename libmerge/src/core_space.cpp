@@ -51,7 +51,7 @@ detail::StackBasis oriented_basis(const Eigen::MatrixXd& stack) {
 
 Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack) { return oriented_basis(stack).basis; }
 
-CoreSpace build_core_space(const std::vector<ExpertFactors>& experts) {
+CoreSpace build_core_space(const std::vector<ExpertFactors>& experts, Cores cores) {
   PWM_ASSERT(!experts.empty());
   const Eigen::Index m = experts.front().b.rows(), n = experts.front().a.cols();
   Eigen::Index total = 0;
@@ -73,13 +73,13 @@ CoreSpace build_core_space(const std::vector<ExpertFactors>& experts) {
   space.v_a = std::move(a.basis);
   // U_B^T B_t and A_t V_A = (V_A^T A_t^T)^T are the stacks' coordinates, block by block: no
   // m-sized product per expert.
-  space.cores.reserve(experts.size());
+  if (cores == Cores::kFormed) space.cores.reserve(experts.size());
   space.factors.reserve(experts.size());
   for (Eigen::Index at = 0; const auto& e : experts) {
     const Eigen::Index r = e.b.cols();
     LowRankUpdate f{b.coordinates.middleCols(at, r), a.coordinates.middleCols(at, r).transpose()};
     at += r;
-    space.cores.push_back(f.b * f.a);
+    if (cores == Cores::kFormed) space.cores.push_back(f.b * f.a);
     space.factors.push_back(std::move(f));
   }
   return space;

@@ -274,13 +274,13 @@ Eigen::Index MagnitudeBand::Boundary::split(Eigen::Index j, Eigen::Index rows, E
   return std::min(rows, (flat - j + cols - 1) / cols);
 }
 
-void MagnitudeBand::select_column(const Eigen::MatrixXd& x, Eigen::Index j, double* out) const {
-  PWM_ASSERT(x.cols() == cols_ && j >= 0 && j < cols_);
-  const Eigen::Index rows = x.rows();
-  keep_column(x.col(j).data(), out, rows, begin_.split(j, rows, cols_), begin_.magnitude, end_.split(j, rows, cols_), end_.magnitude);
+void MagnitudeBand::select_column(const double* column, Eigen::Index rows, Eigen::Index j, double* out) const {
+  PWM_ASSERT(j >= 0 && j < cols_);
+  keep_column(column, out, rows, begin_.split(j, rows, cols_), begin_.magnitude, end_.split(j, rows, cols_), end_.magnitude);
 }
 
 Eigen::MatrixXd MagnitudeBand::select(const Eigen::MatrixXd& x) const {
+  PWM_ASSERT(x.cols() == cols_);
   Eigen::MatrixXd kept(x.rows(), x.cols());  // every entry assigned below
   for (Eigen::Index j = 0; j < x.cols(); ++j) select_column(x, j, kept.col(j).data());
   return kept;

@@ -49,7 +49,9 @@ class MagnitudeBand {
 
   // Column j of `x` (the matrix the band was found on) with the entries outside the band set to
   // 0, into out[0, x.rows()).
-  void select_column(const Eigen::MatrixXd& x, Eigen::Index j, double* out) const;
+  void select_column(const Eigen::MatrixXd& x, Eigen::Index j, double* out) const { select_column(x.col(j).data(), x.rows(), j, out); }
+  // The same from the column's values alone, column[0, rows) (column j of a matrix equal to it).
+  void select_column(const double* column, Eigen::Index rows, Eigen::Index j, double* out) const;
   // The band's entries of `x` in place, the rest 0.
   Eigen::MatrixXd select(const Eigen::MatrixXd& x) const;
 

@@ -166,13 +166,15 @@ std::vector<MethodInfo> build_methods() {
   routed.needs_context = true;
   routed.reference = "PolicyWeave, \"Train Together or Merge Later?\" (ICLR 2027 submission)";
   const std::string mergekit = "arcee-ai/mergekit (mergekit/sparsify.py, merge_methods/registry.py)";
+  MethodInfo ties = elementwise(static_method(
+      "ties", MergeMethod::kTIES, ties_operator, "trim each expert to its largest entries, elect a sign per entry, average the agreeing ones",
+      {"lambda", "space", "density", "sign_method"},
+      "TIES-Merging (Yadav et al., NeurIPS 2023); in Core Space as Panariello, Marczak et al. (NeurIPS 2025, arXiv 2509.17786)"));
+  ties.cores_from_factors = true;
   return {
       wa,
       ta,
-      elementwise(static_method(
-          "ties", MergeMethod::kTIES, ties_operator, "trim each expert to its largest entries, elect a sign per entry, average the agreeing ones",
-          {"lambda", "space", "density", "sign_method"},
-          "TIES-Merging (Yadav et al., NeurIPS 2023); in Core Space as Panariello, Marczak et al. (NeurIPS 2025, arXiv 2509.17786)")),
+      ties,
       static_method("iso-c", MergeMethod::kISOC, iso_c_operator, "isotropic merge: the spectrum of the summed update flattened to its mean",
                     {"lambda", "space"}, "No Task Left Behind: Isotropic Model Merging (Marczak et al., ICML 2025; danielm1405/iso-merging)"),
       static_method("iso-cts", MergeMethod::kISOCTS, iso_cts_operator,

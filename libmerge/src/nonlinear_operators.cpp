@@ -119,28 +119,95 @@ Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& t, Eigen::Index skip, Eige
   return detail::MagnitudeBand(t, skip, skip + keep).select(t);
 }
 
-Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats) {
-  check_same_shape(tensors);
+namespace {
+
+// The K matrices of a TIES merge held in memory.
+class HeldMatrices {
+ public:
+  explicit HeldMatrices(const std::vector<Eigen::MatrixXd>& m) : m_(m) { check_same_shape(m); }
+  std::size_t size() const { return m_.size(); }
+  Eigen::Index rows() const { return m_.front().rows(); }
+  Eigen::Index cols() const { return m_.front().cols(); }
+  const Eigen::MatrixXd& whole(std::size_t t) { return m_[t]; }
+  // Columns [from, from + width) of matrix t, stored one after the other, rows() apart.
+  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index) { return m_[t].col(from).data(); }
+
+ private:
+  const std::vector<Eigen::MatrixXd>& m_;
+};
+
+// The K matrices b_t a_t, each formed when asked for into one of two buffers. A panel is formed
+// by the same product as the whole matrix, restricted to its columns: every entry is the same
+// k-term dot product either way, so both give the same bits.
+class FormedMatrices {
+ public:
+  explicit FormedMatrices(const std::vector<LowRankUpdate>& f) : f_(f) {
+    PWM_ASSERT(!f.empty());
+    for (const auto& u : f) PWM_ASSERT(u.b.rows() == rows() && u.a.cols() == cols() && u.b.cols() == u.a.rows());
+  }
+  std::size_t size() const { return f_.size(); }
+  Eigen::Index rows() const { return f_.front().b.rows(); }
+  Eigen::Index cols() const { return f_.front().a.cols(); }
+  const Eigen::MatrixXd& whole(std::size_t t) {
+    whole_.noalias() = f_[t].b * f_[t].a;
+    return whole_;
+  }
+  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index width) {
+    panel_.noalias() = f_[t].b * f_[t].a.middleCols(from, width);
+    return panel_.data();
+  }
+
+ private:
+  const std::vector<LowRankUpdate>& f_;
+  Eigen::MatrixXd whole_, panel_;
+};
+
+// Columns of the consensus per panel: the consensus's sums of a panel (5 doubles an entry) stay
+// in cache while every expert adds its panel. Panels all have this width (the last one starts
+// earlier and repeats columns it does not add again), so a formed panel is always one product
+// shape and never a matrix-vector product.
+constexpr Eigen::Index kPanelWidth = 32;
+
+template <typename Matrices>
+Eigen::MatrixXd ties_of(Matrices& matrices, double density, SignMethod sign, TiesStats* stats) {
   PWM_ASSERT(density > 0 && density <= 1);
-  const Eigen::Index numel = tensors.front().size(), keep = magnitude_keep_count(density, numel);
+  const Eigen::Index rows = matrices.rows(), cols = matrices.cols(), numel = rows * cols;
+  const Eigen::Index keep = magnitude_keep_count(density, numel);
   // Each trim is found once, as its boundary, and applied a column at a time as the consensus
-  // takes the column: no trimmed matrix is formed. Column by column over all experts, so that
-  // the consensus's sums of a column stay in cache while every expert adds to them.
+  // takes the column: no trimmed matrix is formed.
   std::vector<detail::MagnitudeBand> bands;
-  bands.reserve(tensors.size());
-  for (const auto& t : tensors) bands.emplace_back(t, 0, keep);
-  ConsensusMerge consensus(tensors.front().rows(), tensors.front().cols(),
-                           sign == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount, Divisor::kCount);
-  std::vector<double> column(static_cast<std::size_t>(tensors.front().rows()));
-  for (Eigen::Index j = 0; j < tensors.front().cols(); ++j)
-    for (std::size_t t = 0; t < tensors.size(); ++t) {
-      bands[t].select_column(tensors[t], j, column.data());
-      consensus.add_column(j, column.data(), 1.0);
+  bands.reserve(matrices.size());
+  for (std::size_t t = 0; t < matrices.size(); ++t) bands.emplace_back(matrices.whole(t), 0, keep);
+  ConsensusMerge consensus(rows, cols, sign == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount, Divisor::kCount);
+  std::vector<double> column(static_cast<std::size_t>(rows));
+  const Eigen::Index width = std::min(kPanelWidth, cols);
+  for (Eigen::Index next = 0; next < cols;) {
+    const Eigen::Index from = std::min(next, cols - width);
+    for (std::size_t t = 0; t < matrices.size(); ++t) {
+      const double* panel = matrices.columns(t, from, width);
+      for (Eigen::Index j = next; j < from + width; ++j) {
+        bands[t].select_column(panel + (j - from) * rows, rows, j, column.data());
+        consensus.add_column(j, column.data(), 1.0);
+      }
     }
+    next = from + width;
+  }
   ConsensusCounts counts;
   Eigen::MatrixXd merged = consensus.result(&counts);
   if (stats) *stats = TiesStats::from_counts(keep, numel, counts.touched, counts.conflicts, counts.nonzero);
   return merged;
+}
+
+}  // namespace
+
+Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats) {
+  HeldMatrices held(tensors);
+  return ties_of(held, density, sign, stats);
+}
+
+Eigen::MatrixXd ties_merge(const std::vector<LowRankUpdate>& factors, double density, SignMethod sign, TiesStats* stats) {
+  FormedMatrices formed(factors);
+  return ties_of(formed, density, sign, stats);
 }
 
 TiesStats TiesStats::from_counts(std::int64_t kept, std::int64_t numel, std::int64_t touched, std::int64_t conflicts, std::int64_t nonzero) {
@@ -242,7 +309,10 @@ Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumS
 
 Eigen::MatrixXd ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
   TiesStats stats;
-  Eigen::MatrixXd merged = ties_merge(in.tensors, *o.density, *o.sign_method, &stats);
+  // Core Space cores left as their factors (MethodInfo::cores_from_factors) are formed one at a time.
+  PWM_ASSERT(!in.tensors.empty() || in.factors);
+  Eigen::MatrixXd merged = in.tensors.empty() ? ties_merge(*in.factors, *o.density, *o.sign_method, &stats)
+                                              : ties_merge(in.tensors, *o.density, *o.sign_method, &stats);
   if (diagnostics) *diagnostics = stats.to_json();
   return merged;
 }

@@ -47,10 +47,12 @@ class StaticMerge final : public Merge {
     if (dense_updates() && options_.method == MergeMethod::kTIES)
       return static_cast<std::uint64_t>(sizeof(double) * static_cast<double>(mn) * (4 + 2 * static_cast<double>(k) * *options_.density));
     if (dense_updates()) return sizeof(double) * (k + 2) * mn;
-    return core_space_working_set(module);
+    return core_space_working_set(module, cores());
   }
 
  private:
+  Cores cores() const { return method_info(options_.method).cores_from_factors ? Cores::kFactorsOnly : Cores::kFormed; }
+
   const ExpertBank& bank_;
   const Checkpoint* base_;      // for methods that need the base weights (slerp); else may be null
   const MergeOptions options_;  // resolved: every parameter of the method set
@@ -75,7 +77,7 @@ ModuleUpdate StaticMerge::update(const BankModule& module) const {
     experts.push_back(entry.expert);
   }
   if (options_.space == MergeSpace::kCore) {
-    const CoreSpace space = build_core_space(factors);
+    const CoreSpace space = build_core_space(factors, cores());
     out.low_rank = space.reconstruct_factors(
         apply_method(options_, space.cores, weights, experts, module.module, &out.diagnostics, nullptr, &space.factors));
     return out;
@@ -140,10 +142,11 @@ std::uint64_t core_space_rank(const BankModule& module) {
   return std::min<std::uint64_t>({module.total_rank(), module.rows, module.cols});
 }
 
-std::uint64_t core_space_working_set(const BankModule& module) {
+std::uint64_t core_space_working_set(const BankModule& module, Cores cores) {
   const std::uint64_t m = module.rows, n = module.cols, r = module.total_rank();
   const std::uint64_t p = std::min(m, r), q = std::min(n, r), k = module.entries.size();
-  const std::uint64_t doubles = (k + 6) * p * q     // the cores, the operator's work matrices
+  const std::uint64_t held = cores == Cores::kFormed ? k : 1;  // one core formed at a time
+  const std::uint64_t doubles = (held + 6) * p * q  // the cores, the operator's work matrices
                                 + 2 * (m + n) * r   // the experts' factors and their stacks
                                 + m * p + n * q     // the bases U_B, V_A
                                 + r * (p + q)       // the cores' factors

@@ -7,6 +7,11 @@
 
 #include <gtest/gtest.h>
 
+#include <bit>
+#include <cstdint>
+#include <tuple>
+#include <vector>
+
 namespace pwmerge::test {
 namespace {
 
@@ -94,6 +99,40 @@ TEST(Ties, NonzeroEntriesCarryTheElectedSignAndStayBounded) {
         EXPECT_LE(std::abs(out(i, j)), bound + 1e-15);
       }
     }
+}
+
+// Core Space TIES forms each core from its factors when it needs it (twice: for the trim, then
+// in panels of 32 columns for the consensus) instead of holding all K: the same bits as the
+// merge of the formed cores. Shapes: fewer columns than a panel, a last panel that overlaps the
+// one before, and one large enough for the sampled selection of the trim's boundary.
+TEST(Ties, FromFactorsEqualsTheFormedMatricesBitForBit) {
+  for (const auto& [rows, cols, k] : std::vector<std::tuple<Eigen::Index, Eigen::Index, int>>{{20, 10, 3}, {70, 45, 5}, {100, 130, 4}}) {
+    std::vector<LowRankUpdate> factors;
+    std::vector<Eigen::MatrixXd> formed;
+    for (int t = 0; t < k; ++t) {
+      const Eigen::Index r = 3 + t;
+      factors.push_back({random_matrix(rows, r, 60 + 2 * t), random_matrix(r, cols, 61 + 2 * t)});
+      formed.push_back(factors.back().b * factors.back().a);
+    }
+    for (const SignMethod sign : {SignMethod::kMass, SignMethod::kCount}) {
+      TiesStats from_factors, from_formed;
+      const Eigen::MatrixXd a = ties_merge(factors, 0.2, sign, &from_factors), b = ties_merge(formed, 0.2, sign, &from_formed);
+      ASSERT_EQ(a.rows(), rows);
+      ASSERT_EQ(a.cols(), cols);
+      for (Eigen::Index i = 0; i < a.size(); ++i)
+        ASSERT_EQ(std::bit_cast<std::uint64_t>(a.data()[i]), std::bit_cast<std::uint64_t>(b.data()[i])) << rows << "x" << cols << " entry " << i;
+      EXPECT_EQ(from_factors.to_json(), from_formed.to_json());
+      EXPECT_GT(from_formed.output_nonzero_fraction, 0.2);  // the merge kept something
+    }
+  }
+  // The Core Space the compiler builds for it holds the factors alone.
+  const std::vector<ExpertFactors> experts = {{random_matrix(40, 4, 1), random_matrix(4, 30, 2)}, {random_matrix(40, 6, 3), random_matrix(6, 30, 4)}};
+  const CoreSpace held = build_core_space(experts), streamed = build_core_space(experts, Cores::kFactorsOnly);
+  EXPECT_TRUE(streamed.cores.empty());
+  ASSERT_EQ(held.cores.size(), 2u);
+  EXPECT_EQ(streamed.factors[1].b, held.factors[1].b);
+  EXPECT_EQ(streamed.factors[1].a, held.factors[1].a);
+  EXPECT_EQ(ties_merge(streamed.factors, 0.3, SignMethod::kMass, nullptr), ties_merge(held.cores, 0.3, SignMethod::kMass, nullptr));
 }
 
 TEST(IsoC, AllSingularValuesEqualTheMeanAndNuclearNormIsKept) {

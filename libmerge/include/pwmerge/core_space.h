@@ -35,7 +35,7 @@ namespace pwmerge {
 struct CoreSpace {
   Eigen::MatrixXd u_b;                 // m x p, orthonormal columns
   Eigen::MatrixXd v_a;                 // n x q, orthonormal columns
-  std::vector<Eigen::MatrixXd> cores;  // one p x q matrix per expert, in input order
+  std::vector<Eigen::MatrixXd> cores;  // one p x q matrix per expert, in input order (Cores::kFormed)
   // The same cores as factors, cores[t] = factors[t].b * factors[t].a with b = U_B^T B_t
   // (p x r_t) and a = A_t V_A (r_t x q): the rank-r_t structure SVD-based operators exploit.
   std::vector<LowRankUpdate> factors;
@@ -46,7 +46,10 @@ struct CoreSpace {
   LowRankUpdate reconstruct_factors(const Eigen::MatrixXd& merged_core) const;
 };
 
-CoreSpace build_core_space(const std::vector<ExpertFactors>& experts);
+// Whether build_core_space forms the K dense cores, or leaves them as their factors for an
+// operator that forms each when it needs it (cores stays empty).
+enum class Cores { kFormed, kFactorsOnly };
+CoreSpace build_core_space(const std::vector<ExpertFactors>& experts, Cores cores = Cores::kFormed);
 
 // Orthonormal basis of the column space of `stack` (rows >= 1): thin SVD, sign convention.
 Eigen::MatrixXd orthonormal_column_basis(const Eigen::MatrixXd& stack);

@@ -15,6 +15,7 @@
 #pragma once
 
 #include <pwmerge/bank.h>
+#include <pwmerge/core_space.h>
 #include <pwmerge/formats/json.h>
 #include <pwmerge/low_rank.h>
 
@@ -24,9 +25,10 @@ namespace pwmerge {
 
 // min(sum_t r_t, m, n): the rank of any update expressed in the module's Core Space.
 std::uint64_t core_space_rank(const BankModule& module);
-// About the bytes a Core Space merge of the module holds at its peak: the K p x q cores and
-// their factors, the stacks, the bases, a few core-sized work matrices and the result.
-std::uint64_t core_space_working_set(const BankModule& module);
+// About the bytes a Core Space merge of the module holds at its peak: the K p x q cores (unless
+// the operator forms them one at a time, Cores::kFactorsOnly) and their factors, the stacks, the
+// bases, a few core-sized work matrices and the result.
+std::uint64_t core_space_working_set(const BankModule& module, Cores cores = Cores::kFormed);
 
 class Merge {
  public:

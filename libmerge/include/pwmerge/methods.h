@@ -58,6 +58,9 @@ struct MethodInfo {
   std::string reference;                 // paper and official code
   std::optional<MergeMethod> method;     // none for the routed context-guided merge
   MatrixOperator apply = nullptr;        // the operator of a static nonlinear method
+  // In Core Space the operator takes the cores from their factors alone (OperatorInput::tensors
+  // empty, factors set), forming each when it needs it, so the K cores are never held at once.
+  bool cores_from_factors = false;
   std::vector<std::pair<std::string, Json>> defaults;  // this method's own defaults (null: none)
   // Constraints across parameters or on the bank, on resolved options: "" or the message.
   std::string (*check)(const MergeOptions& resolved, std::size_t expert_count) = nullptr;

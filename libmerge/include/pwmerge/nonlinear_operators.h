@@ -64,6 +64,10 @@ Eigen::Index magnitude_keep_count(double density, Eigen::Index numel);
 Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& tensor, Eigen::Index skip, Eigen::Index keep);
 
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats);
+// The same merge of the matrices factors[t].b * factors[t].a, bit for bit, each formed from its
+// factors when it is needed (twice: for its trim, then a panel of columns at a time for the
+// consensus) and never all at once: memory of a few matrices, not K.
+Eigen::MatrixXd ties_merge(const std::vector<LowRankUpdate>& factors, double density, SignMethod sign, TiesStats* stats);
 Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
 // With `factors` (tensors[t] = factors[t].b * factors[t].a, as OperatorInput::factors), the
 // SVD of each matrix (TSV) or of its residual (ISO-CTS) is taken from its factors when the
