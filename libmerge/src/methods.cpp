@@ -109,6 +109,12 @@ MethodInfo elementwise(MethodInfo m) {
   return m;
 }
 
+// Operators that take Core Space cores from their factors (OperatorInput::tensors empty).
+MethodInfo from_factors(MethodInfo m) {
+  m.cores_from_factors = true;
+  return m;
+}
+
 MethodInfo with_defaults(MethodInfo m, std::vector<std::pair<std::string, Json>> defaults) {
   m.defaults = std::move(defaults);
   return m;
@@ -166,22 +172,20 @@ std::vector<MethodInfo> build_methods() {
   routed.needs_context = true;
   routed.reference = "PolicyWeave, \"Train Together or Merge Later?\" (ICLR 2027 submission)";
   const std::string mergekit = "arcee-ai/mergekit (mergekit/sparsify.py, merge_methods/registry.py)";
-  MethodInfo ties = elementwise(static_method(
-      "ties", MergeMethod::kTIES, ties_operator, "trim each expert to its largest entries, elect a sign per entry, average the agreeing ones",
-      {"lambda", "space", "density", "sign_method"},
-      "TIES-Merging (Yadav et al., NeurIPS 2023); in Core Space as Panariello, Marczak et al. (NeurIPS 2025, arXiv 2509.17786)"));
-  ties.cores_from_factors = true;
   return {
       wa,
       ta,
-      ties,
-      static_method("iso-c", MergeMethod::kISOC, iso_c_operator, "isotropic merge: the spectrum of the summed update flattened to its mean",
-                    {"lambda", "space"}, "No Task Left Behind: Isotropic Model Merging (Marczak et al., ICML 2025; danielm1405/iso-merging)"),
-      static_method("iso-cts", MergeMethod::kISOCTS, iso_cts_operator,
-                    "isotropic merge of a common subspace plus each expert's task-specific directions", {"lambda", "space", "common_fraction"},
-                    "No Task Left Behind: Isotropic Model Merging (Marczak et al., ICML 2025; danielm1405/iso-merging)"),
-      static_method("tsv", MergeMethod::kTSV, tsv_operator, "task singular vectors: each expert's top singular triplets, decorrelated",
-                    {"lambda", "space"}, "Task Singular Vectors (Gargiulo et al., CVPR 2025; TSVM_utils.py)"),
+      from_factors(elementwise(static_method(
+          "ties", MergeMethod::kTIES, ties_operator, "trim each expert to its largest entries, elect a sign per entry, average the agreeing ones",
+          {"lambda", "space", "density", "sign_method"},
+          "TIES-Merging (Yadav et al., NeurIPS 2023); in Core Space as Panariello, Marczak et al. (NeurIPS 2025, arXiv 2509.17786)"))),
+      from_factors(static_method("iso-c", MergeMethod::kISOC, iso_c_operator, "isotropic merge: the spectrum of the summed update flattened to its mean",
+                                 {"lambda", "space"}, "No Task Left Behind: Isotropic Model Merging (Marczak et al., ICML 2025; danielm1405/iso-merging)")),
+      from_factors(static_method("iso-cts", MergeMethod::kISOCTS, iso_cts_operator,
+                                 "isotropic merge of a common subspace plus each expert's task-specific directions", {"lambda", "space", "common_fraction"},
+                                 "No Task Left Behind: Isotropic Model Merging (Marczak et al., ICML 2025; danielm1405/iso-merging)")),
+      from_factors(static_method("tsv", MergeMethod::kTSV, tsv_operator, "task singular vectors: each expert's top singular triplets, decorrelated",
+                                 {"lambda", "space"}, "Task Singular Vectors (Gargiulo et al., CVPR 2025; TSVM_utils.py)")),
       elementwise(static_method("magnitude-prune", MergeMethod::kMagnitudePrune, magnitude_prune_operator,
                                 "keep each expert's floor(density N) largest-magnitude entries, then the weighted sum (no rescale)",
                                 {"lambda", "space", "density", "weights"},

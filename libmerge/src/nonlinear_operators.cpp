@@ -5,6 +5,7 @@
 #include <pwmerge/error.h>
 #include <pwmerge/low_rank.h>
 
+#include "core_matrices.h"
 #include "lapack_svd.h"
 #include "magnitude_order.h"
 #include "tall_basis.h"
@@ -14,17 +15,6 @@
 
 namespace pwmerge {
 namespace {
-
-void check_same_shape(const std::vector<Eigen::MatrixXd>& tensors) {
-  PWM_ASSERT(!tensors.empty());
-  for (const auto& t : tensors) PWM_ASSERT(t.rows() == tensors.front().rows() && t.cols() == tensors.front().cols());
-}
-
-Eigen::MatrixXd sum_of(const std::vector<Eigen::MatrixXd>& tensors) {
-  Eigen::MatrixXd sum = Eigen::MatrixXd::Zero(tensors.front().rows(), tensors.front().cols());
-  for (const auto& t : tensors) sum += t;
-  return sum;
-}
 
 double energy(const Eigen::VectorXd& s, Eigen::Index count) { return s.head(count).squaredNorm(); }
 
@@ -121,47 +111,6 @@ Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& t, Eigen::Index skip, Eige
 
 namespace {
 
-// The K matrices of a TIES merge held in memory.
-class HeldMatrices {
- public:
-  explicit HeldMatrices(const std::vector<Eigen::MatrixXd>& m) : m_(m) { check_same_shape(m); }
-  std::size_t size() const { return m_.size(); }
-  Eigen::Index rows() const { return m_.front().rows(); }
-  Eigen::Index cols() const { return m_.front().cols(); }
-  const Eigen::MatrixXd& whole(std::size_t t) { return m_[t]; }
-  // Columns [from, from + width) of matrix t, stored one after the other, rows() apart.
-  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index) { return m_[t].col(from).data(); }
-
- private:
-  const std::vector<Eigen::MatrixXd>& m_;
-};
-
-// The K matrices b_t a_t, each formed when asked for into one of two buffers. A panel is formed
-// by the same product as the whole matrix, restricted to its columns: every entry is the same
-// k-term dot product either way, so both give the same bits.
-class FormedMatrices {
- public:
-  explicit FormedMatrices(const std::vector<LowRankUpdate>& f) : f_(f) {
-    PWM_ASSERT(!f.empty());
-    for (const auto& u : f) PWM_ASSERT(u.b.rows() == rows() && u.a.cols() == cols() && u.b.cols() == u.a.rows());
-  }
-  std::size_t size() const { return f_.size(); }
-  Eigen::Index rows() const { return f_.front().b.rows(); }
-  Eigen::Index cols() const { return f_.front().a.cols(); }
-  const Eigen::MatrixXd& whole(std::size_t t) {
-    whole_.noalias() = f_[t].b * f_[t].a;
-    return whole_;
-  }
-  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index width) {
-    panel_.noalias() = f_[t].b * f_[t].a.middleCols(from, width);
-    return panel_.data();
-  }
-
- private:
-  const std::vector<LowRankUpdate>& f_;
-  Eigen::MatrixXd whole_, panel_;
-};
-
 // Columns of the consensus per panel: the consensus's sums of a panel (5 doubles an entry) stay
 // in cache while every expert adds its panel. Panels all have this width (the last one starts
 // earlier and repeats columns it does not add again), so a formed panel is always one product
@@ -201,12 +150,12 @@ Eigen::MatrixXd ties_of(Matrices& matrices, double density, SignMethod sign, Tie
 }  // namespace
 
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats) {
-  HeldMatrices held(tensors);
+  detail::HeldMatrices held(tensors);
   return ties_of(held, density, sign, stats);
 }
 
 Eigen::MatrixXd ties_merge(const std::vector<LowRankUpdate>& factors, double density, SignMethod sign, TiesStats* stats) {
-  FormedMatrices formed(factors);
+  detail::FormedMatrices formed(factors);
   return ties_of(formed, density, sign, stats);
 }
 
@@ -218,9 +167,18 @@ TiesStats TiesStats::from_counts(std::int64_t kept, std::int64_t numel, std::int
   return s;
 }
 
-Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats) {
-  check_same_shape(tensors);
-  const Eigen::MatrixXd sum = sum_of(tensors);
+namespace {
+
+template <typename Matrices>
+Eigen::MatrixXd sum_of(Matrices& matrices) {
+  Eigen::MatrixXd sum = Eigen::MatrixXd::Zero(matrices.rows(), matrices.cols());
+  for (std::size_t t = 0; t < matrices.size(); ++t) sum += matrices.whole(t);
+  return sum;
+}
+
+template <typename Matrices>
+Eigen::MatrixXd iso_c_of(Matrices& matrices, SpectrumStats* stats) {
+  const Eigen::MatrixXd sum = sum_of(matrices);
   const ThinSvd svd = thin_svd(sum);
   const double mean = svd.s.size() ? svd.s.mean() : 0.0;
   if (stats) {
@@ -229,41 +187,45 @@ Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, Spectru
     // Each expert's share of the summed update, <M_t, sum> / ||sum||^2 (the shares add to 1).
     const double total = sum.squaredNorm();
     stats->energy_fraction_per_expert.clear();
-    for (const auto& t : tensors) stats->energy_fraction_per_expert.push_back(total > 0 ? (t.array() * sum.array()).sum() / total : 0.0);
+    for (std::size_t t = 0; t < matrices.size(); ++t)
+      stats->energy_fraction_per_expert.push_back(total > 0 ? (matrices.whole(t).array() * sum.array()).sum() / total : 0.0);
   }
   return mean * svd.u * svd.v.transpose();
 }
 
-Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats,
-                              const std::vector<LowRankUpdate>* factors) {
-  check_same_shape(tensors);
+template <typename Matrices>
+Eigen::MatrixXd iso_cts_of(Matrices& matrices, double common_fraction, SpectrumStats* stats) {
   PWM_ASSERT(common_fraction > 0 && common_fraction <= 1);
-  const auto k_experts = static_cast<Eigen::Index>(tensors.size());
-  const Eigen::Index m = tensors.front().rows(), n = tensors.front().cols(), q = std::min(m, n);
+  const auto k_experts = static_cast<Eigen::Index>(matrices.size());
+  const Eigen::Index m = matrices.rows(), n = matrices.cols(), q = std::min(m, n);
   const auto k0 = static_cast<Eigen::Index>(std::floor(common_fraction * static_cast<double>(q)));
   const Eigen::Index specific_total =
       static_cast<Eigen::Index>(round_half_even(static_cast<double>(q - k0) / static_cast<double>(k_experts))) * k_experts;
   const Eigen::Index common = q - specific_total, per_expert = specific_total / k_experts;
-  const ThinSvd sum = thin_svd(sum_of(tensors));
+  const ThinSvd sum = thin_svd(sum_of(matrices));
   Eigen::MatrixXd u_all(m, q), v_all(n, q);
   Eigen::VectorXd s_all(q);
   if (stats) stats->energy_fraction_per_expert.clear();
   Eigen::Index at = 0;
   if (per_expert > 0) {
     const Eigen::MatrixXd u_c = sum.u.leftCols(common);
-    for (std::size_t i = 0; i < tensors.size(); ++i) {
-      const Eigen::MatrixXd& t = tensors[i];
+    for (std::size_t i = 0; i < matrices.size(); ++i) {
+      const LowRankUpdate* f = matrices.factors(i);
       // (I - U_c U_c^T) B A = ((I - U_c U_c^T) B) A: the residual keeps the core's factored form.
       LowRankUpdate residual_factors;
-      if (factors) residual_factors = {(*factors)[i].b - u_c * (u_c.transpose() * (*factors)[i].b), (*factors)[i].a};
-      const ThinSvd residual = factors_serve(factors ? &residual_factors : nullptr, per_expert)
-                                   ? factored_svd(residual_factors)
-                                   : thin_svd(t - u_c * (u_c.transpose() * t));
+      if (f) residual_factors = {f->b - u_c * (u_c.transpose() * f->b), f->a};
+      ThinSvd residual;
+      if (factors_serve(f ? &residual_factors : nullptr, per_expert)) {
+        residual = factored_svd(residual_factors);
+      } else {
+        const Eigen::MatrixXd& t = matrices.whole(i);
+        residual = thin_svd(t - u_c * (u_c.transpose() * t));
+      }
       u_all.middleCols(at, per_expert) = residual.u.leftCols(per_expert);
       v_all.middleCols(at, per_expert) = residual.v.leftCols(per_expert);
       s_all.segment(at, per_expert) = residual.s.head(per_expert);
       if (stats) {
-        const double norm2 = t.squaredNorm();
+        const double norm2 = matrices.whole(i).squaredNorm();
         stats->energy_fraction_per_expert.push_back(norm2 > 0 ? energy(residual.s, per_expert) / norm2 : 0.0);
       }
       at += per_expert;
@@ -283,18 +245,18 @@ Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, doubl
   return mean * polar_factor(u_all) * polar_factor(v_all).transpose();
 }
 
-Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats, const std::vector<LowRankUpdate>* factors) {
-  check_same_shape(tensors);
-  const auto k_experts = static_cast<Eigen::Index>(tensors.size());
-  const Eigen::Index m = tensors.front().rows(), n = tensors.front().cols(), q = std::min(m, n);
+template <typename Matrices>
+Eigen::MatrixXd tsv_of(Matrices& matrices, SpectrumStats* stats) {
+  const auto k_experts = static_cast<Eigen::Index>(matrices.size());
+  const Eigen::Index m = matrices.rows(), n = matrices.cols(), q = std::min(m, n);
   const Eigen::Index per_expert = q / k_experts;
   Eigen::MatrixXd u_cat = Eigen::MatrixXd::Zero(m, q), v_cat = Eigen::MatrixXd::Zero(n, q);
   Eigen::VectorXd s_cat = Eigen::VectorXd::Zero(q);
   if (stats) stats->energy_fraction_per_expert.clear();
   for (Eigen::Index t = 0; t < k_experts; ++t) {
     const auto i = static_cast<std::size_t>(t);
-    const LowRankUpdate* f = factors ? &(*factors)[i] : nullptr;
-    const ThinSvd svd = factors_serve(f, per_expert) ? factored_svd(*f) : thin_svd(tensors[i]);
+    const LowRankUpdate* f = matrices.factors(i);
+    const ThinSvd svd = factors_serve(f, per_expert) ? factored_svd(*f) : thin_svd(matrices.whole(i));
     u_cat.middleCols(t * per_expert, per_expert) = svd.u.leftCols(per_expert);
     v_cat.middleCols(t * per_expert, per_expert) = svd.v.leftCols(per_expert);
     s_cat.segment(t * per_expert, per_expert) = svd.s.head(per_expert);
@@ -305,6 +267,36 @@ Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumS
   }
   if (stats) stats->singular_values = descending(s_cat);
   return polar_factor(u_cat) * s_cat.asDiagonal() * polar_factor(v_cat).transpose();
+}
+
+}  // namespace
+
+Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats) {
+  detail::HeldMatrices held(tensors);
+  return iso_c_of(held, stats);
+}
+Eigen::MatrixXd iso_c_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats) {
+  detail::FormedMatrices formed(factors);
+  return iso_c_of(formed, stats);
+}
+
+Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats,
+                              const std::vector<LowRankUpdate>* factors) {
+  detail::HeldMatrices held(tensors, factors);
+  return iso_cts_of(held, common_fraction, stats);
+}
+Eigen::MatrixXd iso_cts_merge(const std::vector<LowRankUpdate>& factors, double common_fraction, SpectrumStats* stats) {
+  detail::FormedMatrices formed(factors);
+  return iso_cts_of(formed, common_fraction, stats);
+}
+
+Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats, const std::vector<LowRankUpdate>* factors) {
+  detail::HeldMatrices held(tensors, factors);
+  return tsv_of(held, stats);
+}
+Eigen::MatrixXd tsv_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats) {
+  detail::FormedMatrices formed(factors);
+  return tsv_of(formed, stats);
 }
 
 Eigen::MatrixXd ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
@@ -324,17 +316,24 @@ Eigen::MatrixXd with_spectrum(Eigen::MatrixXd merged, const SpectrumStats& stats
 }
 }  // namespace
 
+// Each operator below takes Core Space cores from their factors alone when the compiler left them
+// unformed (MethodInfo::cores_from_factors: OperatorInput::tensors empty).
 Eigen::MatrixXd iso_c_operator(const OperatorInput& in, const MergeOptions&, Json* diagnostics) {
   SpectrumStats stats;
-  return with_spectrum(iso_c_merge(in.tensors, &stats), stats, diagnostics);
+  PWM_ASSERT(!in.tensors.empty() || in.factors);
+  return with_spectrum(in.tensors.empty() ? iso_c_merge(*in.factors, &stats) : iso_c_merge(in.tensors, &stats), stats, diagnostics);
 }
 Eigen::MatrixXd iso_cts_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
   SpectrumStats stats;
-  return with_spectrum(iso_cts_merge(in.tensors, *o.common_fraction, &stats, in.factors), stats, diagnostics);
+  PWM_ASSERT(!in.tensors.empty() || in.factors);
+  return with_spectrum(in.tensors.empty() ? iso_cts_merge(*in.factors, *o.common_fraction, &stats)
+                                          : iso_cts_merge(in.tensors, *o.common_fraction, &stats, in.factors),
+                       stats, diagnostics);
 }
 Eigen::MatrixXd tsv_operator(const OperatorInput& in, const MergeOptions&, Json* diagnostics) {
   SpectrumStats stats;
-  return with_spectrum(tsv_merge(in.tensors, &stats, in.factors), stats, diagnostics);
+  PWM_ASSERT(!in.tensors.empty() || in.factors);
+  return with_spectrum(in.tensors.empty() ? tsv_merge(*in.factors, &stats) : tsv_merge(in.tensors, &stats, in.factors), stats, diagnostics);
 }
 
 }  // namespace pwmerge

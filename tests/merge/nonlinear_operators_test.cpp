@@ -125,14 +125,41 @@ TEST(Ties, FromFactorsEqualsTheFormedMatricesBitForBit) {
       EXPECT_GT(from_formed.output_nonzero_fraction, 0.2);  // the merge kept something
     }
   }
-  // The Core Space the compiler builds for it holds the factors alone.
-  const std::vector<ExpertFactors> experts = {{random_matrix(40, 4, 1), random_matrix(4, 30, 2)}, {random_matrix(40, 6, 3), random_matrix(6, 30, 4)}};
+}
+
+void expect_same_bits(const Eigen::MatrixXd& a, const Eigen::MatrixXd& b, const char* what) {
+  ASSERT_EQ(a.rows(), b.rows()) << what;
+  ASSERT_EQ(a.cols(), b.cols()) << what;
+  for (Eigen::Index i = 0; i < a.size(); ++i)
+    ASSERT_EQ(std::bit_cast<std::uint64_t>(a.data()[i]), std::bit_cast<std::uint64_t>(b.data()[i])) << what << ", entry " << i;
+}
+
+// The four operators the compiler runs on a Core Space left as factors (Cores::kFactorsOnly),
+// against the same operators on the formed cores (with their factors, as the compiler passed
+// them before): the same bits and the same diagnostics. Six experts of ranks 4..9 (R = 39, so
+// the consensus's last panel overlaps the one before).
+TEST(CoreSpaceFromFactors, TiesIsoAndTsvEqualTheRouteOnFormedCoresBitForBit) {
+  std::vector<ExpertFactors> experts;
+  for (int t = 0; t < 6; ++t) experts.push_back({random_matrix(80, 4 + t, 70 + 2 * t), random_matrix(4 + t, 60, 71 + 2 * t)});
   const CoreSpace held = build_core_space(experts), streamed = build_core_space(experts, Cores::kFactorsOnly);
   EXPECT_TRUE(streamed.cores.empty());
-  ASSERT_EQ(held.cores.size(), 2u);
-  EXPECT_EQ(streamed.factors[1].b, held.factors[1].b);
-  EXPECT_EQ(streamed.factors[1].a, held.factors[1].a);
-  EXPECT_EQ(ties_merge(streamed.factors, 0.3, SignMethod::kMass, nullptr), ties_merge(held.cores, 0.3, SignMethod::kMass, nullptr));
+  ASSERT_EQ(held.cores.size(), 6u);
+  for (std::size_t t = 0; t < experts.size(); ++t) {
+    EXPECT_EQ(streamed.factors[t].b, held.factors[t].b);
+    EXPECT_EQ(streamed.factors[t].a, held.factors[t].a);
+  }
+  const std::vector<LowRankUpdate>& f = streamed.factors;
+  TiesStats ties_a, ties_b;
+  expect_same_bits(ties_merge(f, 0.3, SignMethod::kMass, &ties_a), ties_merge(held.cores, 0.3, SignMethod::kMass, &ties_b), "ties");
+  EXPECT_EQ(ties_a.to_json(), ties_b.to_json());
+  SpectrumStats a, b;
+  expect_same_bits(iso_c_merge(f, &a), iso_c_merge(held.cores, &b), "iso-c");
+  EXPECT_EQ(a.to_json(), b.to_json());
+  expect_same_bits(iso_cts_merge(f, 0.4, &a), iso_cts_merge(held.cores, 0.4, &b, &held.factors), "iso-cts");
+  EXPECT_EQ(a.to_json(), b.to_json());
+  EXPECT_GT(a.common_dims, 0);
+  expect_same_bits(tsv_merge(f, &a), tsv_merge(held.cores, &b, &held.factors), "tsv");
+  EXPECT_EQ(a.to_json(), b.to_json());
 }
 
 TEST(IsoC, AllSingularValuesEqualTheMeanAndNuclearNormIsKept) {

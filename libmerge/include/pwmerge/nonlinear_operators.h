@@ -75,6 +75,11 @@ Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, Spectru
 Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats,
                               const std::vector<LowRankUpdate>* factors = nullptr);
 Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats, const std::vector<LowRankUpdate>* factors = nullptr);
+// The same three merges of the matrices factors[t].b * factors[t].a, bit for bit, each matrix
+// formed from its factors when it is needed and never all at once (as ties_merge above).
+Eigen::MatrixXd iso_c_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats);
+Eigen::MatrixXd iso_cts_merge(const std::vector<LowRankUpdate>& factors, double common_fraction, SpectrumStats* stats);
+Eigen::MatrixXd tsv_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats);
 
 // The registry's operators (operators.h MatrixOperator) for the four methods above.
 Eigen::MatrixXd ties_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);

@@ -1,0 +1,70 @@
+// The K matrices an operator merges (Core Space cores, KnOTS objects, dense updates), either
+// held in memory or formed from their factors b_t a_t when the operator asks for one. Operators
+// written against this interface (TIES, ISO-C, ISO-CTS, TSV) give the same bits either way and,
+// on factors, hold a matrix or two instead of K (a 144-expert Core Space holds 1.5 GB of cores).
+//
+//   size(), rows(), cols()       K and the matrices' shape
+//   whole(t)                     matrix t, valid until the next call
+//   columns(t, from, width)      columns [from, from + width) of matrix t, one after the other,
+//                                rows() apart, valid until the next call
+//   factors(t)                   matrix t's factors, or null when held without them
+//
+// A formed matrix, whole or in columns, is the same product restricted to those columns: every
+// entry is the same r-term dot product either way (asserted by the operators' tests against the
+// held route, bit for bit).
+#pragma once
+
+#include <pwmerge/error.h>
+#include <pwmerge/low_rank.h>
+
+#include <Eigen/Dense>
+
+#include <vector>
+
+namespace pwmerge::detail {
+
+class HeldMatrices {
+ public:
+  // `factors`, when given, are the matrices' factors (matrices[t] = factors[t].b * factors[t].a).
+  explicit HeldMatrices(const std::vector<Eigen::MatrixXd>& matrices, const std::vector<LowRankUpdate>* factors = nullptr)
+      : m_(matrices), factors_(factors) {
+    PWM_ASSERT(!matrices.empty() && (!factors || factors->size() == matrices.size()));
+    for (const auto& x : matrices) PWM_ASSERT(x.rows() == rows() && x.cols() == cols());
+  }
+  std::size_t size() const { return m_.size(); }
+  Eigen::Index rows() const { return m_.front().rows(); }
+  Eigen::Index cols() const { return m_.front().cols(); }
+  const Eigen::MatrixXd& whole(std::size_t t) { return m_[t]; }
+  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index) { return m_[t].col(from).data(); }
+  const LowRankUpdate* factors(std::size_t t) const { return factors_ ? &(*factors_)[t] : nullptr; }
+
+ private:
+  const std::vector<Eigen::MatrixXd>& m_;
+  const std::vector<LowRankUpdate>* factors_;
+};
+
+class FormedMatrices {
+ public:
+  explicit FormedMatrices(const std::vector<LowRankUpdate>& factors) : f_(factors) {
+    PWM_ASSERT(!factors.empty());
+    for (const auto& u : factors) PWM_ASSERT(u.b.rows() == rows() && u.a.cols() == cols() && u.b.cols() == u.a.rows());
+  }
+  std::size_t size() const { return f_.size(); }
+  Eigen::Index rows() const { return f_.front().b.rows(); }
+  Eigen::Index cols() const { return f_.front().a.cols(); }
+  const Eigen::MatrixXd& whole(std::size_t t) {
+    whole_.noalias() = f_[t].b * f_[t].a;
+    return whole_;
+  }
+  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index width) {
+    panel_.noalias() = f_[t].b * f_[t].a.middleCols(from, width);
+    return panel_.data();
+  }
+  const LowRankUpdate* factors(std::size_t t) const { return &f_[t]; }
+
+ private:
+  const std::vector<LowRankUpdate>& f_;
+  Eigen::MatrixXd whole_, panel_;
+};
+
+}  // namespace pwmerge::detail
