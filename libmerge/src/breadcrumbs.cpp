@@ -22,20 +22,21 @@ Eigen::MatrixXd breadcrumbs_band(const Eigen::MatrixXd& x, double density, doubl
 }
 
 namespace {
-Sparsified banded(const OperatorInput& in, const MergeOptions& o) {
-  return sparsify_each(in, 0, [&](const Eigen::MatrixXd& x, const CounterStream&, Eigen::Index* kept) {
+// The band of each expert's matrix, the kept count its size.
+auto band_step(const MergeOptions& o) {
+  return [&o](const Eigen::MatrixXd& x, const CounterStream&, Eigen::Index* kept) {
     *kept = breadcrumbs_counts(*o.density, *o.gamma, x.size()).first;
     return breadcrumbs_band(x, *o.density, *o.gamma);
-  });
+  };
 }
 }  // namespace
 
 Eigen::MatrixXd breadcrumbs_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
-  return banded(in, o).weighted_sum(in.weights, diagnostics);
+  return sparsified_sum(in, 0, band_step(o), diagnostics);
 }
 
 Eigen::MatrixXd breadcrumbs_ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
-  return banded(in, o).consensus(in.weights, Election::kWeighted, Divisor::kNone, diagnostics);
+  return sparsified_consensus(in, 0, band_step(o), Election::kWeighted, Divisor::kNone, diagnostics);
 }
 
 }  // namespace pwmerge

@@ -16,6 +16,7 @@
 
 #include <pwmerge/error.h>
 #include <pwmerge/low_rank.h>
+#include <pwmerge/operators.h>
 
 #include <Eigen/Dense>
 
@@ -68,3 +69,20 @@ class FormedMatrices {
 };
 
 }  // namespace pwmerge::detail
+
+namespace pwmerge {
+
+// `visit(matrices)` on the matrices of `in`: held (OperatorInput::tensors), or formed from
+// OperatorInput::factors when tensors is empty (MethodInfo::cores_from_factors).
+template <typename Visit>
+auto visit_matrices(const OperatorInput& in, Visit&& visit) {
+  if (in.tensors.empty()) {
+    PWM_ASSERT(in.factors != nullptr);
+    detail::FormedMatrices formed(*in.factors);
+    return visit(formed);
+  }
+  detail::HeldMatrices held(in.tensors, in.factors);
+  return visit(held);
+}
+
+}  // namespace pwmerge

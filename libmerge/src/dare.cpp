@@ -17,22 +17,21 @@ Eigen::MatrixXd dare_drop(const Eigen::MatrixXd& x, double density, const Counte
 }
 
 namespace {
-Sparsified dropped(const OperatorInput& in, const MergeOptions& o) {
-  return sparsify_each(in, *o.seed, [&](const Eigen::MatrixXd& x, const CounterStream& stream, Eigen::Index* kept) {
+auto drop_step(const MergeOptions& o) {
+  return [&o](const Eigen::MatrixXd& x, const CounterStream& stream, Eigen::Index* kept) {
     return dare_drop(x, *o.density, stream, kept, *o.rescale);
-  });
+  };
 }
 }  // namespace
 
 Eigen::MatrixXd dare_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
-  const Sparsified s = dropped(in, o);
-  return s.weighted_sum(in.weights, diagnostics);
+  return sparsified_sum(in, *o.seed, drop_step(o), diagnostics);
 }
 
 Eigen::MatrixXd dare_ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
-  const Sparsified s = dropped(in, o);
-  return s.consensus(in.weights, *o.sign_method == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount,
-                     Divisor::kCount, diagnostics);
+  return sparsified_consensus(in, *o.seed, drop_step(o),
+                              *o.sign_method == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount, Divisor::kCount,
+                              diagnostics);
 }
 
 }  // namespace pwmerge

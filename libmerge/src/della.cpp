@@ -49,19 +49,19 @@ Eigen::MatrixXd della_drop(const Eigen::MatrixXd& x, double density, double epsi
 }
 
 namespace {
-Sparsified pruned(const OperatorInput& in, const MergeOptions& o) {
-  return sparsify_each(in, *o.seed, [&](const Eigen::MatrixXd& x, const CounterStream& stream, Eigen::Index* kept) {
+auto prune_step(const MergeOptions& o) {
+  return [&o](const Eigen::MatrixXd& x, const CounterStream& stream, Eigen::Index* kept) {
     return della_drop(x, *o.density, *o.epsilon, stream, kept, *o.rescale);
-  });
+  };
 }
 }  // namespace
 
 Eigen::MatrixXd della_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
-  return pruned(in, o).weighted_sum(in.weights, diagnostics);
+  return sparsified_sum(in, *o.seed, prune_step(o), diagnostics);
 }
 
 Eigen::MatrixXd della_ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
-  return pruned(in, o).consensus(in.weights, Election::kWeighted, Divisor::kAgreeingWeights, diagnostics);
+  return sparsified_consensus(in, *o.seed, prune_step(o), Election::kWeighted, Divisor::kAgreeingWeights, diagnostics);
 }
 
 }  // namespace pwmerge

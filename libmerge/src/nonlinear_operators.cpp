@@ -299,12 +299,11 @@ Eigen::MatrixXd tsv_merge(const std::vector<LowRankUpdate>& factors, SpectrumSta
   return tsv_of(formed, stats);
 }
 
+// Each operator below takes Core Space cores from their factors alone when the compiler left them
+// unformed (MethodInfo::cores_from_factors: OperatorInput::tensors empty).
 Eigen::MatrixXd ties_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
   TiesStats stats;
-  // Core Space cores left as their factors (MethodInfo::cores_from_factors) are formed one at a time.
-  PWM_ASSERT(!in.tensors.empty() || in.factors);
-  Eigen::MatrixXd merged = in.tensors.empty() ? ties_merge(*in.factors, *o.density, *o.sign_method, &stats)
-                                              : ties_merge(in.tensors, *o.density, *o.sign_method, &stats);
+  Eigen::MatrixXd merged = visit_matrices(in, [&](auto& m) { return ties_of(m, *o.density, *o.sign_method, &stats); });
   if (diagnostics) *diagnostics = stats.to_json();
   return merged;
 }
@@ -316,24 +315,17 @@ Eigen::MatrixXd with_spectrum(Eigen::MatrixXd merged, const SpectrumStats& stats
 }
 }  // namespace
 
-// Each operator below takes Core Space cores from their factors alone when the compiler left them
-// unformed (MethodInfo::cores_from_factors: OperatorInput::tensors empty).
 Eigen::MatrixXd iso_c_operator(const OperatorInput& in, const MergeOptions&, Json* diagnostics) {
   SpectrumStats stats;
-  PWM_ASSERT(!in.tensors.empty() || in.factors);
-  return with_spectrum(in.tensors.empty() ? iso_c_merge(*in.factors, &stats) : iso_c_merge(in.tensors, &stats), stats, diagnostics);
+  return with_spectrum(visit_matrices(in, [&](auto& m) { return iso_c_of(m, &stats); }), stats, diagnostics);
 }
 Eigen::MatrixXd iso_cts_operator(const OperatorInput& in, const MergeOptions& o, Json* diagnostics) {
   SpectrumStats stats;
-  PWM_ASSERT(!in.tensors.empty() || in.factors);
-  return with_spectrum(in.tensors.empty() ? iso_cts_merge(*in.factors, *o.common_fraction, &stats)
-                                          : iso_cts_merge(in.tensors, *o.common_fraction, &stats, in.factors),
-                       stats, diagnostics);
+  return with_spectrum(visit_matrices(in, [&](auto& m) { return iso_cts_of(m, *o.common_fraction, &stats); }), stats, diagnostics);
 }
 Eigen::MatrixXd tsv_operator(const OperatorInput& in, const MergeOptions&, Json* diagnostics) {
   SpectrumStats stats;
-  PWM_ASSERT(!in.tensors.empty() || in.factors);
-  return with_spectrum(in.tensors.empty() ? tsv_merge(*in.factors, &stats) : tsv_merge(in.tensors, &stats, in.factors), stats, diagnostics);
+  return with_spectrum(visit_matrices(in, [&](auto& m) { return tsv_of(m, &stats); }), stats, diagnostics);
 }
 
 }  // namespace pwmerge

@@ -1,47 +1,83 @@
-// The experts' matrices of one module after a sparsifying step (a random drop, a magnitude
-// band), with how much each kept, and the two ways the sparsifying operators combine them:
-// the weighted sum and a consensus (consensus.h). Shared by dare, della and breadcrumbs.
+// The experts' matrices of one module taken through a sparsifying step (a random drop, a
+// magnitude band) one at a time, and combined as each is produced in one of the two ways the
+// sparsifying operators combine them: the weighted sum, or a consensus (consensus.h). Only one
+// sparsified matrix exists at a time, and the matrices themselves come from the operator's input
+// or, where the compiler left Core Space cores unformed, from their factors one at a time
+// (core_matrices.h). Shared by dare, della and breadcrumbs.
+//
+// Diagnostics: kept_fraction_per_expert and output_nonzero_fraction; the consensus adds
+// sign_conflict_fraction.
 #pragma once
+
+#include "core_matrices.h"
 
 #include <pwmerge/consensus.h>
 #include <pwmerge/counter_rng.h>
+#include <pwmerge/error.h>
 #include <pwmerge/formats/json.h>
 #include <pwmerge/operators.h>
 
 #include <Eigen/Dense>
 
+#include <optional>
 #include <vector>
 
 namespace pwmerge {
 
-struct Sparsified {
-  std::vector<Eigen::MatrixXd> tensors;
-  std::vector<double> kept_fraction;  // per expert, in input order
-
-  // sum_t w_t X_t; diagnostics: kept_fraction_per_expert, output_nonzero_fraction.
-  Eigen::MatrixXd weighted_sum(const std::vector<double>& weights, Json* diagnostics) const {
-    Eigen::MatrixXd merged = Eigen::MatrixXd::Zero(tensors.front().rows(), tensors.front().cols());
-    for (std::size_t t = 0; t < tensors.size(); ++t) merged += weights[t] * tensors[t];
-    if (diagnostics) *diagnostics = stats(static_cast<double>((merged.array() != 0).count()) / static_cast<double>(merged.size()));
-    return merged;
-  }
-  // consensus_merge(); diagnostics add sign_conflict_fraction.
-  Eigen::MatrixXd consensus(const std::vector<double>& weights, Election election, Divisor divisor, Json* diagnostics) const {
-    ConsensusCounts counts;
-    Eigen::MatrixXd merged = consensus_merge(tensors, weights, election, divisor, &counts);
-    if (diagnostics) {
-      *diagnostics = stats(static_cast<double>(counts.nonzero) / static_cast<double>(merged.size()));
-      (*diagnostics)["sign_conflict_fraction"] =
-          counts.touched ? static_cast<double>(counts.conflicts) / static_cast<double>(counts.touched) : 0.0;
+// `step(X_t, stream_t, &kept)` for every matrix of `in`, in expert order, each with the counter
+// stream of its (seed, module, expert, space) (counter_rng.h; deterministic steps ignore it),
+// and `take(t, sparsified)` on each result. Returns each expert's kept fraction.
+template <typename Step, typename Take>
+std::vector<double> sparsify_each(const OperatorInput& in, std::uint64_t seed, Step&& step, Take&& take) {
+  return visit_matrices(in, [&](auto& matrices) {
+    std::vector<double> kept_fraction;
+    for (std::size_t t = 0; t < matrices.size(); ++t) {
+      const CounterStream stream(seed, in.module, in.experts[t], static_cast<std::uint32_t>(in.space));
+      Eigen::Index kept = 0;
+      const Eigen::MatrixXd& x = matrices.whole(t);
+      take(t, step(x, stream, &kept));
+      kept_fraction.push_back(static_cast<double>(kept) / static_cast<double>(x.size()));
     }
-    return merged;
-  }
+    return kept_fraction;
+  });
+}
 
- private:
-  Json stats(double output_nonzero_fraction) const {
-    return {{"kept_fraction_per_expert", kept_fraction}, {"output_nonzero_fraction", output_nonzero_fraction}};
+namespace detail {
+inline Json sparsified_stats(std::vector<double> kept_fraction, double output_nonzero_fraction) {
+  return {{"kept_fraction_per_expert", std::move(kept_fraction)}, {"output_nonzero_fraction", output_nonzero_fraction}};
+}
+}  // namespace detail
+
+// sum_t w_t X_t over the sparsified matrices, in expert order.
+template <typename Step>
+Eigen::MatrixXd sparsified_sum(const OperatorInput& in, std::uint64_t seed, Step&& step, Json* diagnostics) {
+  Eigen::MatrixXd merged;
+  std::vector<double> kept = sparsify_each(in, seed, step, [&](std::size_t t, const Eigen::MatrixXd& x) {
+    if (t == 0) merged = Eigen::MatrixXd::Zero(x.rows(), x.cols());
+    merged += in.weights[t] * x;
+  });
+  if (diagnostics)
+    *diagnostics = detail::sparsified_stats(std::move(kept), static_cast<double>((merged.array() != 0).count()) / static_cast<double>(merged.size()));
+  return merged;
+}
+
+// consensus_merge() of the sparsified matrices, streamed (ConsensusMerge).
+template <typename Step>
+Eigen::MatrixXd sparsified_consensus(const OperatorInput& in, std::uint64_t seed, Step&& step, Election election, Divisor divisor,
+                                     Json* diagnostics) {
+  std::optional<ConsensusMerge> consensus;
+  std::vector<double> kept = sparsify_each(in, seed, step, [&](std::size_t t, const Eigen::MatrixXd& x) {
+    if (t == 0) consensus.emplace(x.rows(), x.cols(), election, divisor);
+    consensus->add(x, in.weights[t]);
+  });
+  ConsensusCounts counts;
+  Eigen::MatrixXd merged = consensus->result(&counts);
+  if (diagnostics) {
+    *diagnostics = detail::sparsified_stats(std::move(kept), static_cast<double>(counts.nonzero) / static_cast<double>(merged.size()));
+    (*diagnostics)["sign_conflict_fraction"] = counts.touched ? static_cast<double>(counts.conflicts) / static_cast<double>(counts.touched) : 0.0;
   }
-};
+  return merged;
+}
 
 // Entry (i, j) of x kept iff stream.uniform(i * cols + j) < p(i, j), the rest 0: the random drop
 // of dare (p = density) and della (p by magnitude rank). Survivors are then rescaled: by
@@ -66,20 +102,6 @@ Eigen::MatrixXd keep_with_probability(const Eigen::MatrixXd& x, const CounterStr
   }
   if (kept) *kept = count;
   return out;
-}
-
-// `step(X_t, stream_t, &kept)` for every matrix of `in`, each with the counter stream of its
-// (seed, module, expert, space) (counter_rng.h; deterministic steps ignore it).
-template <typename Step>
-Sparsified sparsify_each(const OperatorInput& in, std::uint64_t seed, Step&& step) {
-  Sparsified s;
-  for (std::size_t t = 0; t < in.tensors.size(); ++t) {
-    const CounterStream stream(seed, in.module, in.experts[t], static_cast<std::uint32_t>(in.space));
-    Eigen::Index kept = 0;
-    s.tensors.push_back(step(in.tensors[t], stream, &kept));
-    s.kept_fraction.push_back(static_cast<double>(kept) / static_cast<double>(in.tensors[t].size()));
-  }
-  return s;
 }
 
 }  // namespace pwmerge

@@ -51,7 +51,10 @@ class StaticMerge final : public Merge {
   }
 
  private:
-  Cores cores() const { return method_info(options_.method).cores_from_factors ? Cores::kFactorsOnly : Cores::kFormed; }
+  // How this merge's Core Space holds its cores (KnOTS builds its objects from formed cores).
+  Cores cores() const {
+    return options_.space == MergeSpace::kCore && method_info(options_.method).cores_from_factors ? Cores::kFactorsOnly : Cores::kFormed;
+  }
 
   const ExpertBank& bank_;
   const Checkpoint* base_;      // for methods that need the base weights (slerp); else may be null
