@@ -88,8 +88,10 @@ Eigen::MatrixXd keep_with_probability(const Eigen::MatrixXd& x, const CounterStr
                                       Eigen::Index* kept) {
   Eigen::MatrixXd out = Eigen::MatrixXd::Zero(x.rows(), x.cols());
   Eigen::Index count = 0;
-  for (Eigen::Index i = 0; i < x.rows(); ++i)
-    for (Eigen::Index j = 0; j < x.cols(); ++j) {
+  // In storage order (column by column): each entry's draw depends only on its own counter, so
+  // the order changes nothing but the memory traffic.
+  for (Eigen::Index j = 0; j < x.cols(); ++j)
+    for (Eigen::Index i = 0; i < x.rows(); ++i) {
       const double keep = p(i, j);
       if (stream.uniform(static_cast<std::uint64_t>(i * x.cols() + j)) < keep) {
         out(i, j) = rescale == Rescale::kInverse ? x(i, j) / keep : x(i, j);
