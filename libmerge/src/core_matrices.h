@@ -5,13 +5,12 @@
 //
 //   size(), rows(), cols()       K and the matrices' shape
 //   whole(t)                     matrix t, valid until the next call
-//   columns(t, from, width)      columns [from, from + width) of matrix t, one after the other,
-//                                rows() apart, valid until the next call
 //   factors(t)                   matrix t's factors, or null when held without them
 //
-// A formed matrix, whole or in columns, is the same product restricted to those columns: every
-// entry is the same r-term dot product either way (asserted by the operators' tests against the
-// held route, bit for bit).
+// A matrix is only ever formed whole, by the same product build_core_space forms a core with,
+// so it has the held core's bits. (A product of a few of its columns does not always: the
+// GEMM's rounding depends on where a column falls in its tiling.) The operators' tests compare
+// the two routes bit for bit.
 #pragma once
 
 #include <pwmerge/error.h>
@@ -36,7 +35,6 @@ class HeldMatrices {
   Eigen::Index rows() const { return m_.front().rows(); }
   Eigen::Index cols() const { return m_.front().cols(); }
   const Eigen::MatrixXd& whole(std::size_t t) { return m_[t]; }
-  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index) { return m_[t].col(from).data(); }
   const LowRankUpdate* factors(std::size_t t) const { return factors_ ? &(*factors_)[t] : nullptr; }
 
  private:
@@ -57,15 +55,11 @@ class FormedMatrices {
     whole_.noalias() = f_[t].b * f_[t].a;
     return whole_;
   }
-  const double* columns(std::size_t t, Eigen::Index from, Eigen::Index width) {
-    panel_.noalias() = f_[t].b * f_[t].a.middleCols(from, width);
-    return panel_.data();
-  }
   const LowRankUpdate* factors(std::size_t t) const { return &f_[t]; }
 
  private:
   const std::vector<LowRankUpdate>& f_;
-  Eigen::MatrixXd whole_, panel_;
+  Eigen::MatrixXd whole_;
 };
 
 }  // namespace pwmerge::detail

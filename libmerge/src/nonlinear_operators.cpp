@@ -111,35 +111,23 @@ Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& t, Eigen::Index skip, Eige
 
 namespace {
 
-// Columns of the consensus per panel: the consensus's sums of a panel (5 doubles an entry) stay
-// in cache while every expert adds its panel. Panels all have this width (the last one starts
-// earlier and repeats columns it does not add again), so a formed panel is always one product
-// shape and never a matrix-vector product.
-constexpr Eigen::Index kPanelWidth = 32;
-
 template <typename Matrices>
 Eigen::MatrixXd ties_of(Matrices& matrices, double density, SignMethod sign, TiesStats* stats) {
   PWM_ASSERT(density > 0 && density <= 1);
   const Eigen::Index rows = matrices.rows(), cols = matrices.cols(), numel = rows * cols;
   const Eigen::Index keep = magnitude_keep_count(density, numel);
-  // Each trim is found once, as its boundary, and applied a column at a time as the consensus
-  // takes the column: no trimmed matrix is formed.
-  std::vector<detail::MagnitudeBand> bands;
-  bands.reserve(matrices.size());
-  for (std::size_t t = 0; t < matrices.size(); ++t) bands.emplace_back(matrices.whole(t), 0, keep);
+  // Each expert's matrix is taken once (formed once, where it comes from factors): its trim is
+  // found as a boundary and applied a column at a time as the consensus takes the column, so no
+  // trimmed matrix is formed.
   ConsensusMerge consensus(rows, cols, sign == SignMethod::kMass ? Election::kUnweightedMass : Election::kUnweightedCount, Divisor::kCount);
   std::vector<double> column(static_cast<std::size_t>(rows));
-  const Eigen::Index width = std::min(kPanelWidth, cols);
-  for (Eigen::Index next = 0; next < cols;) {
-    const Eigen::Index from = std::min(next, cols - width);
-    for (std::size_t t = 0; t < matrices.size(); ++t) {
-      const double* panel = matrices.columns(t, from, width);
-      for (Eigen::Index j = next; j < from + width; ++j) {
-        bands[t].select_column(panel + (j - from) * rows, rows, j, column.data());
-        consensus.add_column(j, column.data(), 1.0);
-      }
+  for (std::size_t t = 0; t < matrices.size(); ++t) {
+    const Eigen::MatrixXd& x = matrices.whole(t);
+    const detail::MagnitudeBand band(x, 0, keep);
+    for (Eigen::Index j = 0; j < cols; ++j) {
+      band.select_column(x, j, column.data());
+      consensus.add_column(j, column.data(), 1.0);
     }
-    next = from + width;
   }
   ConsensusCounts counts;
   Eigen::MatrixXd merged = consensus.result(&counts);
@@ -152,11 +140,6 @@ Eigen::MatrixXd ties_of(Matrices& matrices, double density, SignMethod sign, Tie
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats) {
   detail::HeldMatrices held(tensors);
   return ties_of(held, density, sign, stats);
-}
-
-Eigen::MatrixXd ties_merge(const std::vector<LowRankUpdate>& factors, double density, SignMethod sign, TiesStats* stats) {
-  detail::FormedMatrices formed(factors);
-  return ties_of(formed, density, sign, stats);
 }
 
 TiesStats TiesStats::from_counts(std::int64_t kept, std::int64_t numel, std::int64_t touched, std::int64_t conflicts, std::int64_t nonzero) {
@@ -275,28 +258,16 @@ Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, Spectru
   detail::HeldMatrices held(tensors);
   return iso_c_of(held, stats);
 }
-Eigen::MatrixXd iso_c_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats) {
-  detail::FormedMatrices formed(factors);
-  return iso_c_of(formed, stats);
-}
 
 Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats,
                               const std::vector<LowRankUpdate>* factors) {
   detail::HeldMatrices held(tensors, factors);
   return iso_cts_of(held, common_fraction, stats);
 }
-Eigen::MatrixXd iso_cts_merge(const std::vector<LowRankUpdate>& factors, double common_fraction, SpectrumStats* stats) {
-  detail::FormedMatrices formed(factors);
-  return iso_cts_of(formed, common_fraction, stats);
-}
 
 Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats, const std::vector<LowRankUpdate>* factors) {
   detail::HeldMatrices held(tensors, factors);
   return tsv_of(held, stats);
-}
-Eigen::MatrixXd tsv_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats) {
-  detail::FormedMatrices formed(factors);
-  return tsv_of(formed, stats);
 }
 
 // Each operator below takes Core Space cores from their factors alone when the compiler left them

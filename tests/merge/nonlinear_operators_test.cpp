@@ -3,13 +3,14 @@
 #include "util/test_util.h"
 
 #include <pwmerge/core_space.h>
+#include <pwmerge/methods.h>
 #include <pwmerge/nonlinear_operators.h>
 
 #include <gtest/gtest.h>
 
 #include <bit>
 #include <cstdint>
-#include <tuple>
+#include <string>
 #include <vector>
 
 namespace pwmerge::test {
@@ -101,65 +102,68 @@ TEST(Ties, NonzeroEntriesCarryTheElectedSignAndStayBounded) {
     }
 }
 
-// Core Space TIES forms each core from its factors when it needs it (twice: for the trim, then
-// in panels of 32 columns for the consensus) instead of holding all K: the same bits as the
-// merge of the formed cores. Shapes: fewer columns than a panel, a last panel that overlaps the
-// one before, and one large enough for the sampled selection of the trim's boundary.
-TEST(Ties, FromFactorsEqualsTheFormedMatricesBitForBit) {
-  for (const auto& [rows, cols, k] : std::vector<std::tuple<Eigen::Index, Eigen::Index, int>>{{20, 10, 3}, {70, 45, 5}, {100, 130, 4}}) {
-    std::vector<LowRankUpdate> factors;
-    std::vector<Eigen::MatrixXd> formed;
-    for (int t = 0; t < k; ++t) {
-      const Eigen::Index r = 3 + t;
-      factors.push_back({random_matrix(rows, r, 60 + 2 * t), random_matrix(r, cols, 61 + 2 * t)});
-      formed.push_back(factors.back().b * factors.back().a);
-    }
-    for (const SignMethod sign : {SignMethod::kMass, SignMethod::kCount}) {
-      TiesStats from_factors, from_formed;
-      const Eigen::MatrixXd a = ties_merge(factors, 0.2, sign, &from_factors), b = ties_merge(formed, 0.2, sign, &from_formed);
-      ASSERT_EQ(a.rows(), rows);
-      ASSERT_EQ(a.cols(), cols);
-      for (Eigen::Index i = 0; i < a.size(); ++i)
-        ASSERT_EQ(std::bit_cast<std::uint64_t>(a.data()[i]), std::bit_cast<std::uint64_t>(b.data()[i])) << rows << "x" << cols << " entry " << i;
-      EXPECT_EQ(from_factors.to_json(), from_formed.to_json());
-      EXPECT_GT(from_formed.output_nonzero_fraction, 0.2);  // the merge kept something
-    }
-  }
-}
-
-void expect_same_bits(const Eigen::MatrixXd& a, const Eigen::MatrixXd& b, const char* what) {
+void expect_same_bits(const Eigen::MatrixXd& a, const Eigen::MatrixXd& b, const std::string& what) {
   ASSERT_EQ(a.rows(), b.rows()) << what;
   ASSERT_EQ(a.cols(), b.cols()) << what;
   for (Eigen::Index i = 0; i < a.size(); ++i)
     ASSERT_EQ(std::bit_cast<std::uint64_t>(a.data()[i]), std::bit_cast<std::uint64_t>(b.data()[i])) << what << ", entry " << i;
 }
 
-// The four operators the compiler runs on a Core Space left as factors (Cores::kFactorsOnly),
-// against the same operators on the formed cores (with their factors, as the compiler passed
-// them before): the same bits and the same diagnostics. Six experts of ranks 4..9 (R = 39, so
-// the consensus's last panel overlaps the one before).
-TEST(CoreSpaceFromFactors, TiesIsoAndTsvEqualTheRouteOnFormedCoresBitForBit) {
-  std::vector<ExpertFactors> experts;
-  for (int t = 0; t < 6; ++t) experts.push_back({random_matrix(80, 4 + t, 70 + 2 * t), random_matrix(4 + t, 60, 71 + 2 * t)});
-  const CoreSpace held = build_core_space(experts), streamed = build_core_space(experts, Cores::kFactorsOnly);
-  EXPECT_TRUE(streamed.cores.empty());
-  ASSERT_EQ(held.cores.size(), 6u);
-  for (std::size_t t = 0; t < experts.size(); ++t) {
-    EXPECT_EQ(streamed.factors[t].b, held.factors[t].b);
-    EXPECT_EQ(streamed.factors[t].a, held.factors[t].a);
+// A method's registry operator on `tensors` (empty: the compiler's route for a Core Space left
+// as factors, Cores::kFactorsOnly) with `factors`, every expert weighted 0.5, 0.75, 1, ...
+struct Merged {
+  Eigen::MatrixXd matrix;
+  Json diagnostics;
+};
+Merged run_operator(const MethodInfo& info, const std::vector<Eigen::MatrixXd>& tensors, const std::vector<LowRankUpdate>& factors) {
+  MergeOptions o;
+  o.method = *info.method;
+  if (info.takes("density") && info.default_of("density").is_null()) o.density = 0.3;  // breadcrumbs, della: no default
+  o = o.resolved();
+  std::vector<double> weights;
+  std::vector<std::size_t> experts;
+  for (std::size_t t = 0; t < factors.size(); ++t) {
+    weights.push_back(0.5 + 0.25 * static_cast<double>(t));
+    experts.push_back(t);
   }
-  const std::vector<LowRankUpdate>& f = streamed.factors;
-  TiesStats ties_a, ties_b;
-  expect_same_bits(ties_merge(f, 0.3, SignMethod::kMass, &ties_a), ties_merge(held.cores, 0.3, SignMethod::kMass, &ties_b), "ties");
-  EXPECT_EQ(ties_a.to_json(), ties_b.to_json());
-  SpectrumStats a, b;
-  expect_same_bits(iso_c_merge(f, &a), iso_c_merge(held.cores, &b), "iso-c");
-  EXPECT_EQ(a.to_json(), b.to_json());
-  expect_same_bits(iso_cts_merge(f, 0.4, &a), iso_cts_merge(held.cores, 0.4, &b, &held.factors), "iso-cts");
-  EXPECT_EQ(a.to_json(), b.to_json());
-  EXPECT_GT(a.common_dims, 0);
-  expect_same_bits(tsv_merge(f, &a), tsv_merge(held.cores, &b, &held.factors), "tsv");
-  EXPECT_EQ(a.to_json(), b.to_json());
+  Merged out;
+  out.matrix = info.apply(OperatorInput{tensors, weights, experts, "m", MergeSpace::kCore, nullptr, &factors}, o, &out.diagnostics);
+  return out;
+}
+
+// Every method whose operator the compiler gives a Core Space left as factors (the registry's
+// cores_from_factors: TIES, ISO-C, ISO-CTS, TSV and the sparsifying ones) against the same
+// operator on the formed cores with their factors, as the compiler passed them before: the
+// same bits and the same diagnostics. Each core is formed from its factors when needed. Shapes:
+// three experts of ranks 2..4; six of ranks 4..9 (R = 39, where a product of a core's last 32
+// columns alone rounded otherwise than the whole core: an earlier, panelled TIES failed here);
+// and 40 rank-3 experts (R = 120: 14,400 entries a core, enough for the trim's sampled
+// selection).
+TEST(CoreSpaceFromFactors, EveryStreamingOperatorEqualsItsRouteOnFormedCoresBitForBit) {
+  std::size_t streaming = 0;
+  for (const auto& [k, rank_of] : std::vector<std::pair<int, int>>{{3, 0}, {6, 4}, {40, 3}}) {
+    std::vector<ExpertFactors> experts;
+    for (int t = 0; t < k; ++t) {
+      const Eigen::Index r = rank_of ? rank_of + (k < 10 ? t : 0) : 2 + t;
+      experts.push_back({random_matrix(150, r, 70 + 2 * t), random_matrix(r, 130, 71 + 2 * t)});
+    }
+    const CoreSpace held = build_core_space(experts), streamed = build_core_space(experts, Cores::kFactorsOnly);
+    EXPECT_TRUE(streamed.cores.empty());
+    ASSERT_EQ(held.cores.size(), experts.size());
+    for (std::size_t t = 0; t < experts.size(); ++t) {
+      EXPECT_EQ(streamed.factors[t].b, held.factors[t].b);
+      EXPECT_EQ(streamed.factors[t].a, held.factors[t].a);
+    }
+    for (const MethodInfo& info : merge_methods()) {
+      if (!info.cores_from_factors) continue;
+      streaming += k == 3;
+      const Merged a = run_operator(info, {}, streamed.factors), b = run_operator(info, held.cores, held.factors);
+      expect_same_bits(a.matrix, b.matrix, info.name + ", K = " + std::to_string(k));
+      EXPECT_EQ(a.diagnostics, b.diagnostics) << info.name;
+      EXPECT_GT((a.matrix.array() != 0).count(), 0) << info.name;  // the merge kept something
+    }
+  }
+  EXPECT_EQ(streaming, 11u);  // ties, iso-c, iso-cts, tsv, magnitude-prune, dare(-ties), breadcrumbs(-ties), della(-ties)
 }
 
 TEST(IsoC, AllSingularValuesEqualTheMeanAndNuclearNormIsKept) {

@@ -64,10 +64,6 @@ Eigen::Index magnitude_keep_count(double density, Eigen::Index numel);
 Eigen::MatrixXd magnitude_band(const Eigen::MatrixXd& tensor, Eigen::Index skip, Eigen::Index keep);
 
 Eigen::MatrixXd ties_merge(const std::vector<Eigen::MatrixXd>& tensors, double density, SignMethod sign, TiesStats* stats);
-// The same merge of the matrices factors[t].b * factors[t].a, bit for bit, each formed from its
-// factors when it is needed (twice: for its trim, then a panel of columns at a time for the
-// consensus) and never all at once: memory of a few matrices, not K.
-Eigen::MatrixXd ties_merge(const std::vector<LowRankUpdate>& factors, double density, SignMethod sign, TiesStats* stats);
 Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats);
 // With `factors` (tensors[t] = factors[t].b * factors[t].a, as OperatorInput::factors), the
 // SVD of each matrix (TSV) or of its residual (ISO-CTS) is taken from its factors when the
@@ -75,13 +71,10 @@ Eigen::MatrixXd iso_c_merge(const std::vector<Eigen::MatrixXd>& tensors, Spectru
 Eigen::MatrixXd iso_cts_merge(const std::vector<Eigen::MatrixXd>& tensors, double common_fraction, SpectrumStats* stats,
                               const std::vector<LowRankUpdate>* factors = nullptr);
 Eigen::MatrixXd tsv_merge(const std::vector<Eigen::MatrixXd>& tensors, SpectrumStats* stats, const std::vector<LowRankUpdate>* factors = nullptr);
-// The same three merges of the matrices factors[t].b * factors[t].a, bit for bit, each matrix
-// formed from its factors when it is needed and never all at once (as ties_merge above).
-Eigen::MatrixXd iso_c_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats);
-Eigen::MatrixXd iso_cts_merge(const std::vector<LowRankUpdate>& factors, double common_fraction, SpectrumStats* stats);
-Eigen::MatrixXd tsv_merge(const std::vector<LowRankUpdate>& factors, SpectrumStats* stats);
 
-// The registry's operators (operators.h MatrixOperator) for the four methods above.
+// The registry's operators (operators.h MatrixOperator) for the four methods above. Given no
+// tensors (a Core Space left as factors, MethodInfo::cores_from_factors), they form each matrix
+// from OperatorInput::factors when they need it, with the same bits.
 Eigen::MatrixXd ties_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
 Eigen::MatrixXd iso_c_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);
 Eigen::MatrixXd iso_cts_operator(const OperatorInput& input, const MergeOptions& options, Json* diagnostics);

@@ -112,6 +112,8 @@ Eigen::MatrixXd linear_merge(const std::vector<Eigen::MatrixXd>& cores, const st
 // it (cores or dense updates, all one shape), each one's weight and bank index (the key of
 // random draws, with the module's name and the space), in bank order.
 struct OperatorInput {
+  // The K matrices; empty in Core Space when the compiler left the cores as their factors for an
+  // operator whose registry entry says cores_from_factors (factors below then holds them).
   const std::vector<Eigen::MatrixXd>& tensors;
   const std::vector<double>& weights;
   const std::vector<std::size_t>& experts;
