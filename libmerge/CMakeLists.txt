@@ -31,6 +31,7 @@ add_library(pwmerge_merge
   src/static_merge.cpp
   src/interface.cpp
   src/compiler.cpp
+  src/concatenated_adapter.cpp
   src/manifest.cpp
   src/proxies.cpp
   src/model_card.cpp

@@ -43,6 +43,12 @@ void fsync_path(const std::string& path, bool directory) {
 
 void OutputFile::FreeBuffer::operator()(std::byte* p) const { std::free(p); }
 
+namespace {
+
+std::byte* aligned_buffer() { return static_cast<std::byte*>(std::aligned_alloc(kDirectAlign, kBufferBytes)); }
+
+}  // namespace
+
 OutputFile::OutputFile(std::string path) : path_(std::move(path)), hasher_(std::make_unique<Sha256>()) {
   constexpr int kFlags = O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC;
   fd_ = ::open(path_.c_str(), kFlags | O_DIRECT, 0644);
@@ -51,7 +57,7 @@ OutputFile::OutputFile(std::string path) : path_(std::move(path)), hasher_(std::
   // page cache there.
   if (fd_ < 0 && errno == EINVAL) fd_ = ::open(path_.c_str(), kFlags, 0644);
   if (fd_ < 0) throw_error(ErrorCategory::kIo, path_, "cannot create: " + errno_text());
-  buffer_.reset(static_cast<std::byte*>(std::aligned_alloc(kDirectAlign, kBufferBytes)));
+  buffer_.reset(aligned_buffer());
   if (!buffer_) {
     ::close(fd_);
     ::unlink(path_.c_str());
@@ -61,8 +67,27 @@ OutputFile::OutputFile(std::string path) : path_(std::move(path)), hasher_(std::
 }
 
 OutputFile::~OutputFile() {
+  if (in_flight_.valid()) in_flight_.wait();  // it reads spare_ and writes to fd_
   if (fd_ >= 0) ::close(fd_);
   if (!finished_) ::unlink(path_.c_str());
+}
+
+void OutputFile::wait_for_write() {
+  if (in_flight_.valid()) in_flight_.get();
+}
+
+void OutputFile::write_behind() {
+  wait_for_write();
+  if (!spare_) {
+    spare_.reset(aligned_buffer());
+    if (!spare_) throw std::bad_alloc();
+  }
+  std::swap(buffer_, spare_);
+  const std::size_t size = filled_;
+  const std::uint64_t offset = on_disk_;
+  on_disk_ += size;
+  filled_ = 0;
+  in_flight_ = std::async(std::launch::async, [this, size, offset] { write_at(spare_.get(), size, offset); });
 }
 
 void OutputFile::through_page_cache() {
@@ -72,10 +97,10 @@ void OutputFile::through_page_cache() {
   direct_ = false;
 }
 
-void OutputFile::write_at_end(const std::byte* data, std::size_t size) {
+void OutputFile::write_at(const std::byte* data, std::size_t size, std::uint64_t offset) {
   std::size_t done = 0;
   while (done < size) {
-    const ssize_t n = ::pwrite(fd_, data + done, size - done, static_cast<off_t>(on_disk_ + done));
+    const ssize_t n = ::pwrite(fd_, data + done, size - done, static_cast<off_t>(offset + done));
     if (n < 0 && errno == EINTR) continue;
     if (n < 0 && errno == EINVAL && direct_) {
       // Opened for direct I/O but refused at the first write (some filesystems check only then).
@@ -85,10 +110,16 @@ void OutputFile::write_at_end(const std::byte* data, std::size_t size) {
     if (n < 0) throw_error(ErrorCategory::kIo, path_, "write failed: " + errno_text());
     done += static_cast<std::size_t>(n);
   }
+}
+
+void OutputFile::write_at_end(const std::byte* data, std::size_t size) {
+  wait_for_write();
+  write_at(data, size, on_disk_);
   on_disk_ += size;
 }
 
 void OutputFile::flush_buffer() {
+  wait_for_write();
   if (filled_ == 0) return;
   // A partial block can only go through the page cache; it is the end of the file or of the
   // part before a kernel copy, so nothing is written directly after it.
@@ -104,7 +135,7 @@ void OutputFile::buffer(const std::byte* data, std::size_t size) {
     filled_ += take;
     data += take;
     size -= take;
-    if (filled_ == kBufferBytes) flush_buffer();
+    if (filled_ == kBufferBytes) write_behind();
   }
 }
 

@@ -5,6 +5,7 @@
 
 #include <cerrno>
 #include <cstring>
+#include <memory>
 #include <vector>
 #include <fcntl.h>
 #include <unistd.h>
@@ -59,15 +60,17 @@ std::string sha256_fd(int fd, const std::string& path) {
   // Plain reads through one buffer rather than a mapping: hashing a multi-GB checkpoint must
   // not grow the resident set.
   ::posix_fadvise(fd, 0, 0, POSIX_FADV_SEQUENTIAL);
-  std::vector<std::byte> buffer(4 << 20);
+  // 1 MiB, not zero-filled: small enough to stay in cache between the read's copy and the hash.
+  constexpr std::size_t kChunk = 1 << 20;
+  const std::unique_ptr<std::byte[]> buffer(new std::byte[kChunk]);
   Sha256 h;
   for (;;) {
     throw_if_cancelled();
-    const ssize_t n = ::read(fd, buffer.data(), buffer.size());
+    const ssize_t n = ::read(fd, buffer.get(), kChunk);
     if (n < 0 && errno == EINTR) continue;
     if (n < 0) throw_error(ErrorCategory::kIo, path, std::string("read failed: ") + std::strerror(errno));
     if (n == 0) break;
-    h.update(std::span<const std::byte>(buffer.data(), static_cast<std::size_t>(n)));
+    h.update(std::span<const std::byte>(buffer.get(), static_cast<std::size_t>(n)));
   }
   return h.hex_digest();
 }

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
+#include <memory>
 
 namespace pwmerge {
 namespace fs = std::filesystem;
@@ -19,18 +20,23 @@ using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::Ro
 
 using detail::all_finite;
 
-RowMajor read_factor(const SafetensorsFile& file, const TensorInfo& t) {
-  RowMajor values(static_cast<Eigen::Index>(t.shape[0]), static_cast<Eigen::Index>(t.shape[1]));
-  const std::span<double> flat(values.data(), static_cast<std::size_t>(values.size()));
+void read_factor_into(const SafetensorsFile& file, const TensorInfo& t, std::span<double> flat) {
+  PWM_ASSERT(flat.size() == t.numel());
   // pread into a buffer rather than faulting the mapping in page by page (costly in a VM).
-  std::vector<std::byte> bytes(static_cast<std::size_t>(t.byte_size()));
-  file.read_into(t, bytes);
-  decode_to_double(t.dtype, bytes, flat);
+  const auto size = static_cast<std::size_t>(t.byte_size());
+  const std::unique_ptr<std::byte[]> bytes(new std::byte[size]);  // not zero-filled: read over whole
+  file.read_into(t, std::span<std::byte>(bytes.get(), size));
+  decode_to_double(t.dtype, std::span<const std::byte>(bytes.get(), size), flat);
   if (!all_finite(flat))
     for (std::size_t i = 0; i < flat.size(); ++i)
       if (!std::isfinite(flat[i]))
         throw Error(ErrorCategory::kNumeric, file.path(), t.name, Error::kNoOffset,
                     "element " + std::to_string(i) + " is " + std::to_string(flat[i]) + "; LoRA factors must be finite");
+}
+
+RowMajor read_factor(const SafetensorsFile& file, const TensorInfo& t) {
+  RowMajor values(static_cast<Eigen::Index>(t.shape[0]), static_cast<Eigen::Index>(t.shape[1]));
+  read_factor_into(file, t, std::span<double>(values.data(), static_cast<std::size_t>(values.size())));
   return values;
 }
 
@@ -151,6 +157,10 @@ ExpertBank ExpertBank::build(std::vector<PeftAdapter> experts, const Checkpoint*
     bank.modules_.push_back(std::move(bm));
   }
   return bank;
+}
+
+void ExpertBank::read_stored(const ModuleEntry& entry, Factor factor, std::span<double> out) const {
+  read_factor_into(experts_[entry.expert].weights(), factor == Factor::kLoraA ? *entry.lora->a : *entry.lora->b, out);
 }
 
 ExpertFactors ExpertBank::load(const BankModule& module, const ModuleEntry& entry) const {

@@ -12,6 +12,7 @@
 #include <pwmerge/operators.h>
 #include <pwmerge/version.h>
 
+#include "concatenated_adapter.h"
 #include "fold.h"
 #include "gemm.h"
 #include "interface_proof.h"
@@ -67,9 +68,9 @@ std::vector<FileRecord> hash_files(detail::ThreadPool& pool, const std::string& 
 
 // A matrix expression as row-major F32 bytes, cast element by element (no intermediate copy).
 template <typename Expr>
-std::vector<std::byte> encode_f32(const Eigen::MatrixBase<Expr>& m) {
-  std::vector<std::byte> out(static_cast<std::size_t>(m.size()) * 4);
-  Eigen::Map<RowMajorF>(reinterpret_cast<float*>(out.data()), m.rows(), m.cols()) = m.template cast<float>();
+Buffer encode_f32(const Eigen::MatrixBase<Expr>& m) {
+  Buffer out(static_cast<std::size_t>(m.size()) * 4);
+  Eigen::Map<RowMajorF>(reinterpret_cast<float*>(out.data.get()), m.rows(), m.cols()) = m.template cast<float>();
   return out;
 }
 
@@ -97,7 +98,7 @@ struct ModuleResult {
   std::vector<Buffer> tensors;  // checkpoint of one lambda
   std::unique_ptr<float[]> w0;  // checkpoint sweep: W0 and the term every lambda folds
   std::optional<FoldTerm> term;
-  std::vector<std::pair<std::vector<std::byte>, std::vector<std::byte>>> factors;  // adapter: (A, B) per variant
+  std::vector<detail::FactorBytes> factors;  // adapter: (lora_A, lora_B) per variant
   ModuleReport report;
 };
 
@@ -276,6 +277,17 @@ class Compilation {
     throw_if_cancelled();
     const auto hold = budget_.hold(request_.merge->working_set_bytes(module));
     throw_if_cancelled();
+    ModuleResult r = concatenation_ && !options_.out_rank && !request_.observe_update ? concatenated_factors(module) : merged_factors(module);
+    // Checked on the float bytes to be written: no second cast of the factors.
+    for (const auto& [a, b] : r.factors)
+      for (const auto* bytes : {&a, &b})
+        require_finite(*request_.bank, module,
+                       std::span<const float>(reinterpret_cast<const float*>(bytes->data.get()), bytes->size / sizeof(float)), Dtype::kF32);
+    return r;
+  }
+
+  // The general route: the merge's update in double, truncated when asked, scaled per lambda.
+  ModuleResult merged_factors(const BankModule& module) const {
     const ModuleUpdate merged = request_.merge->update(module);
     TruncationReport truncation;
     const LowRankUpdate update = adapter_update(module, merged, options_, &truncation);
@@ -293,11 +305,21 @@ class Compilation {
       const auto b = v.lambda * update.b;
       if (module.fan_in_fan_out) r.factors.emplace_back(encode_f32(b.transpose()), encode_f32(update.a.transpose()));
       else r.factors.emplace_back(encode_f32(update.a), encode_f32(b));
-      // Checked on the float bytes to be written: no second cast of the factors.
-      for (const auto* bytes : {&r.factors.back().first, &r.factors.back().second})
-        require_finite(*request_.bank, module,
-                       std::span<const float>(reinterpret_cast<const float*>(bytes->data()), bytes->size() / sizeof(float)), Dtype::kF32);
     }
+    return r;
+  }
+
+  // A concatenation merge without truncation: the same bytes, straight from the experts' files.
+  ModuleResult concatenated_factors(const BankModule& module) const {
+    std::vector<double> lambdas;
+    for (const auto& v : variants_) lambdas.push_back(v.lambda);
+    const std::int64_t rank = planned_rank(module, request_, options_);
+    ModuleResult r;
+    r.factors = detail::concatenated_adapter_factors(*request_.bank, module, *concatenation_, lambdas);
+    // Merge::rank() and the coefficients disagreeing is a bug in the method.
+    PWM_ASSERT(r.factors.front().first.size + r.factors.front().second.size ==
+               static_cast<std::uint64_t>(rank) * (module.rows + module.cols) * sizeof(float));
+    r.report = {module.module, rank, 0.0, {}};
     return r;
   }
 
@@ -409,7 +431,7 @@ class Compilation {
         it = held.emplace(mi, ahead.take(next_job++)).first;
       }
       const ModuleResult& r = it->second;
-      for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(p.name, is_a ? r.factors[v].first : r.factors[v].second);
+      for (std::size_t v = 0; v < writers.size(); ++v) writers[v]->write_tensor(p.name, (is_a ? r.factors[v].first : r.factors[v].second).span());
       if (first_tensor) continue;
       report_.modules.push_back(r.report);
       report_.merged_tensors += 1;
@@ -578,6 +600,8 @@ class Compilation {
   const ProgressCallback& progress_;
   detail::ModulesByTensor by_tensor_;
   std::vector<Variant> variants_;
+  // Set for a concatenation merge, whose adapters are written straight from the experts' files.
+  const std::optional<std::vector<double>> concatenation_ = request_.merge->concatenation_coefficients();
   std::size_t window_ = 1;
   mutable detail::MemoryBudget budget_{options_.memory_budget};
   std::size_t done_modules_ = 0;

@@ -481,6 +481,7 @@ class RoutedMerge final : public Merge {
     return out;
   }
   std::uint64_t rank(const BankModule& module) const override { return weighted_factor_rank(module, coefficients_); }
+  std::optional<std::vector<double>> concatenation_coefficients() const override { return coefficients_; }
   Json record() const override { return record_; }
 
  private:

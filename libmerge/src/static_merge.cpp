@@ -37,6 +37,10 @@ class StaticMerge final : public Merge {
     return core_space_rank(module);
   }
   Json record() const override { return static_merge_record(bank_, options_); }
+  std::optional<std::vector<double>> concatenation_coefficients() const override {
+    if (!is_linear(options_.method)) return std::nullopt;
+    return coefficients_;
+  }
   bool dense_updates() const override { return options_.space == MergeSpace::kWeight && !is_linear(options_.method); }
   std::uint64_t working_set_bytes(const BankModule& module) const override {
     // Linear: the concatenated factors, scaled. Weight-space TIES: the kept entries of every

@@ -14,7 +14,9 @@
 #include <string>
 #include <vector>
 
+#include <csignal>
 #include <fcntl.h>
+#include <sys/resource.h>
 #include <unistd.h>
 
 namespace pwmerge::test {
@@ -177,7 +179,7 @@ TEST(OutputFile, WritesFullBuffersDirectlyAndKeepsEveryByteAndTheDigest) {
   {
     OutputFile f(path);
     for (std::size_t i = 0; i < 3; ++i) f.write(parts[i]);
-    EXPECT_EQ(open_with_direct_io(path), std::optional<bool>(true));  // two full buffers are on the device
+    EXPECT_EQ(open_with_direct_io(path), std::optional<bool>(true));  // two full buffers went to the device
     for (std::size_t i = 3; i < parts.size(); ++i) f.write(parts[i]);
     f.finish();
     digest = f.sha256();
@@ -185,6 +187,36 @@ TEST(OutputFile, WritesFullBuffersDirectlyAndKeepsEveryByteAndTheDigest) {
   const std::vector<std::byte> expected = concatenated(parts);
   EXPECT_EQ(read_file(path), expected);
   EXPECT_EQ(digest, sha256_hex(expected));
+}
+
+// Full buffers are written behind the caller, on another thread: an error there must still
+// reach the caller, naming the file, and leave no file. A file-size limit makes the kernel
+// refuse the second buffer (EFBIG; SIGXFSZ ignored meanwhile).
+TEST(OutputFile, AFailedWriteBehindIsThrownAndLeavesNoFile) {
+  TempDir dir;
+  const std::string folder = fs::canonical(dir.path()).string();
+  if (!takes_direct_io(folder)) GTEST_SKIP() << folder << " refuses O_DIRECT; buffers are then written the same way";
+  const std::string path = folder + "/limited.bin";
+  rlimit old{};
+  ASSERT_EQ(::getrlimit(RLIMIT_FSIZE, &old), 0);
+  if (old.rlim_cur != RLIM_INFINITY && old.rlim_cur < (6u << 20)) GTEST_SKIP() << "the file-size limit is already below 6 MiB";
+  const auto old_handler = std::signal(SIGXFSZ, SIG_IGN);
+  rlimit limited = old;
+  limited.rlim_cur = 6u << 20;
+  ASSERT_EQ(::setrlimit(RLIMIT_FSIZE, &limited), 0);
+  std::string message;
+  try {
+    OutputFile f(path);
+    f.write(noise(12u << 20, 14));
+    f.finish();
+  } catch (const Error& e) {
+    EXPECT_EQ(e.category(), ErrorCategory::kIo);
+    message = e.what();
+  }
+  ::setrlimit(RLIMIT_FSIZE, &old);
+  std::signal(SIGXFSZ, old_handler);
+  EXPECT_NE(message.find(path), std::string::npos) << "no error naming the file: '" << message << "'";
+  EXPECT_FALSE(fs::exists(path));
 }
 
 TEST(OutputFile, AKernelCopyAfterDirectWritesContinuesThroughThePageCache) {

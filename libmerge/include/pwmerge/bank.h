@@ -12,7 +12,8 @@
 //    PeftAdapter::require_mergeable), module shapes consistent with the base (or, without a
 //    base, across experts), base tensors 2-D and floating. Errors name the expert and tensor.
 //  * load() reads one expert's factors of one module in double precision and throws kNumeric
-//    naming the expert file and tensor on NaN/Inf.
+//    naming the expert file and tensor on NaN/Inf. read_stored() reads one factor as the file
+//    stores it (no scale, no transpose), with the same checks: load() is built on it.
 //  * Experts may adapt different module sets with different ranks; modules are in name order,
 //    each listing the experts that adapt it in expert order.
 #pragma once
@@ -22,6 +23,7 @@
 
 #include <Eigen/Dense>
 
+#include <span>
 #include <string>
 #include <vector>
 
@@ -64,6 +66,10 @@ class ExpertBank {
   std::vector<const PeftAdapter*> expert_pointers() const;
 
   ExpertFactors load(const BankModule& module, const ModuleEntry& entry) const;
+  // lora_A ([r, in]) or lora_B ([out, r]) of one expert's module, decoded exactly to double,
+  // row-major into `out` (exactly the tensor's element count).
+  enum class Factor { kLoraA, kLoraB };
+  void read_stored(const ModuleEntry& entry, Factor factor, std::span<double> out) const;
   // Names of the modules each expert adapts, for reports.
   std::vector<std::string> modules_of(std::size_t expert) const;
 

@@ -20,6 +20,8 @@
 #include <pwmerge/low_rank.h>
 
 #include <cstdint>
+#include <optional>
+#include <vector>
 
 namespace pwmerge {
 
@@ -45,6 +47,11 @@ class Merge {
   // while their sum stays within its memory budget (CompileOptions::memory_budget), so this
   // bounds a compile's memory whatever the number of threads. Default: a Core Space merge's.
   virtual std::uint64_t working_set_bytes(const BankModule& module) const { return core_space_working_set(module); }
+  // Set when every update is the experts' factors concatenated, scaled by one coefficient per
+  // expert: update(m).low_rank == weighted_factor_sum(bank, m, c) for every module, c one entry
+  // per bank expert (the linear merges, a routing decision). The compiler then writes an
+  // adapter straight from the experts' files (the same bytes, a fraction of the work).
+  virtual std::optional<std::vector<double>> concatenation_coefficients() const { return std::nullopt; }
 };
 
 }  // namespace pwmerge

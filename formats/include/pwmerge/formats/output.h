@@ -7,7 +7,9 @@
 //    pass over the file; sha256() is empty when part of the file was copied in the kernel.
 //  * Written bytes go to the device by direct I/O (O_DIRECT, from an aligned 4 MiB buffer)
 //    where the filesystem allows it: copying a checkpoint into the page cache cost more CPU
-//    than the disk took to write it, and a sweep writes ten. The last partial block, and
+//    than the disk took to write it, and a sweep writes ten. A full buffer is written behind,
+//    on a thread of its own, while the caller fills the other one (one write in flight, in
+//    file order); its error is thrown by the next call that writes, or by finish(). The last partial block, and
 //    everything from a kernel copy (append_from_file) on, go through the page cache; so does
 //    the whole file where direct I/O is refused (tmpfs, for one). The bytes are the same.
 //  * StagedDirectory stages a whole output folder in a hidden sibling of the destination
@@ -24,6 +26,7 @@
 #include <pwmerge/formats/sha256.h>
 
 #include <cstdint>
+#include <future>
 #include <memory>
 #include <span>
 #include <string>
@@ -55,6 +58,9 @@ class OutputFile {
   };
   void buffer(const std::byte* data, std::size_t size);  // appends, writing each full buffer
   void flush_buffer();                                   // writes what the buffer holds
+  void write_behind();     // hands the full buffer to a background write, takes the spare
+  void wait_for_write();   // the background write done (its error rethrown)
+  void write_at(const std::byte* data, std::size_t size, std::uint64_t offset);
   void write_at_end(const std::byte* data, std::size_t size);
   void through_page_cache();  // leaves direct I/O for the rest of the file
   std::string path_;
@@ -65,6 +71,8 @@ class OutputFile {
   std::uint64_t written_ = 0;  // bytes the caller gave, buffered or not
   std::uint64_t on_disk_ = 0;  // bytes written to the file: the offset the buffer starts at
   std::unique_ptr<std::byte[], FreeBuffer> buffer_;
+  std::unique_ptr<std::byte[], FreeBuffer> spare_;  // the buffer being written behind
+  std::future<void> in_flight_;                      // that write; fd_ and direct_ are its until done
   std::size_t filled_ = 0;
   bool finished_ = false;
 };
