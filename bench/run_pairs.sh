@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Two builds of pwmerge timed against each other on one bank, run by run in alternation, next
-# to the copy floors they are judged by: `cp -r base` + sync (one checkpoint's worth of writing)
-# and ten of them (a 10-value sweep's worth). On a machine whose page-cache costs drift from
+# to the copy floors they are judged by: `cp -r base` + sync (one checkpoint's worth of writing),
+# ten of them (a 10-value sweep's worth) and the experts' weights copied into one file + sync (an
+# adapter's worth). On a machine whose page-cache costs drift from
 # minute to minute (a VM returning freed memory to its host), alternating is what makes two
 # builds comparable; `sync` and a 5 s pause come before every run. Prints markdown rows
 # "| run | wall s | user s | sys s | max RSS KB |".
@@ -48,6 +49,9 @@ for ((round = 1; round <= ${ROUNDS:-2}; round++)); do
   both "wa -> checkpoint" static --method wa --base "$bank/base" --experts-dir "$bank/experts"
   both "ties -> checkpoint" static --method ties --base "$bank/base" --experts-dir "$bank/experts"
   both "tsv -> checkpoint" static --method tsv --base "$bank/base" --experts-dir "$bank/experts"
+  # An adapter's floor: the experts' weight files read and written once as one file, synced
+  # (a WA adapter is their factors side by side: as many bytes, in fp32 as the experts store).
+  run "adapter floor: cat the experts' weights + sync" bash -c 'cat "$0"/experts/*/adapter_model.safetensors > "$1/copy.bin" && sync "$1/copy.bin"' "$bank" "$work"
   both "wa -> adapter" static --method wa --format adapter --experts-dir "$bank/experts"
 done
 if [[ "${SWEEP:-1}" != 0 ]]; then

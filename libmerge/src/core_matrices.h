@@ -1,7 +1,8 @@
 // The K matrices an operator merges (Core Space cores, KnOTS objects, dense updates), either
 // held in memory or formed from their factors b_t a_t when the operator asks for one. Operators
-// written against this interface (TIES, ISO-C, ISO-CTS, TSV) give the same bits either way and,
-// on factors, hold a matrix or two instead of K (a 144-expert Core Space holds 1.5 GB of cores).
+// written against this interface (the registry's cores_from_factors methods) give the same bits
+// either way and, on factors, hold a matrix or two instead of K (a 144-expert Core Space holds
+// 1.5 GB of cores).
 //
 //   size(), rows(), cols()       K and the matrices' shape
 //   whole(t)                     matrix t, valid until the next call

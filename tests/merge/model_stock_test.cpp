@@ -5,6 +5,7 @@
 #include "merge/bank_fixture.h"
 
 #include <pwmerge/error.h>
+#include <pwmerge/low_rank.h>
 #include <pwmerge/model_stock.h>
 #include <pwmerge/nuslerp.h>
 #include <pwmerge/static_merge.h>
@@ -52,6 +53,41 @@ TEST(ModelStock, RefusesWhatIsUndefinedNamingTheModule) {
   std::string error;
   EXPECT_FALSE(o.is_valid(1, &error));
   EXPECT_EQ(error, "experts = 1: model-stock needs at least 2");
+}
+
+// In Core Space the products come from the cores' factors (two Grams of the stacked factors),
+// not from passes over formed cores: the definition on the formed cores to rounding, for
+// experts of different ranks, one antiparallel to another (cosine -1); and a zero expert is
+// refused the same way.
+TEST(ModelStock, FromFactorsEqualsTheDefinitionOnTheFormedCores) {
+  std::vector<LowRankUpdate> factors;
+  for (int t = 0; t < 5; ++t) {
+    const Eigen::Index r = 2 + t % 3;
+    factors.push_back({random_matrix(17, r, 40 + 2 * t), random_matrix(r, 13, 41 + 2 * t)});
+  }
+  factors.push_back({-2.5 * factors[1].b, factors[1].a});
+  std::vector<Eigen::MatrixXd> cores;
+  for (const auto& f : factors) cores.push_back(f.b * f.a);
+  Json by_definition, by_factors;
+  const Eigen::MatrixXd expected = model_stock_merge(cores, "m", &by_definition);
+  MergeOptions o;
+  o.method = MergeMethod::kModelStock;
+  const std::vector<double> weights(factors.size(), 1.0);
+  const std::vector<std::size_t> experts = {0, 1, 2, 3, 4, 5};
+  const std::vector<Eigen::MatrixXd> none;  // cores left as their factors
+  const OperatorInput in{none, weights, experts, "m", MergeSpace::kCore, nullptr, &factors};
+  const Eigen::MatrixXd got = model_stock_operator(in, o.resolved(), &by_factors);
+  EXPECT_LT((got - expected).norm(), 1e-13 * expected.norm());
+  EXPECT_NEAR(by_factors["mean_cosine"].get<double>(), by_definition["mean_cosine"].get<double>(), 1e-15);
+  EXPECT_NEAR(by_factors["t"].get<double>(), by_definition["t"].get<double>(), 1e-14);
+  factors[2].b.setZero();
+  try {
+    model_stock_operator(in, o.resolved(), nullptr);
+    ADD_FAILURE() << "a zero update accepted";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.tensor(), "m");
+    EXPECT_NE(std::string(e.what()).find("expert 2"), std::string::npos) << e.what();
+  }
 }
 
 TEST(NuSlerp, InterpolatesOnTheSphereOfTheRawUpdates) {

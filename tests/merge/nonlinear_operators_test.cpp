@@ -163,7 +163,7 @@ TEST(CoreSpaceFromFactors, EveryStreamingOperatorEqualsItsRouteOnFormedCoresBitF
       EXPECT_GT((a.matrix.array() != 0).count(), 0) << info.name;  // the merge kept something
     }
   }
-  EXPECT_EQ(streaming, 11u);  // ties, iso-c, iso-cts, tsv, magnitude-prune, dare(-ties), breadcrumbs(-ties), della(-ties)
+  EXPECT_EQ(streaming, 13u);  // ties, iso-c, iso-cts, tsv, magnitude-prune, dare(-ties), breadcrumbs(-ties), della(-ties), cart, model-stock
 }
 
 TEST(IsoC, AllSingularValuesEqualTheMeanAndNuclearNormIsKept) {

@@ -133,6 +133,11 @@ TEST_F(JavaInterop, DecisionsThroughLcmsTcpqHubEqualRoute) {
   const fs::path decoded = dir() / "tcpq.jsonl";
   const std::string body = start_hub(dir()) + std::string(PWMERGE_CLI_PATH) + " serve --experts-dir " + bank() +
                            "/experts --lcm-url tcpq://127.0.0.1:7700 2>" + (dir() / "serve.err").string() + " &\nserve=$!\n" +
+                           // The client republishes an unanswered context every second: started
+                           // before serve subscribes (a slow, sanitized start), it would only queue
+                           // duplicates for serve to answer.
+                           "for i in $(seq 600); do grep -q \"pwmerge: serving\" " + (dir() / "serve.err").string() +
+                           " && break; sleep 0.05; done\n" +
                            java("route tcpq://127.0.0.1:7700 " + contexts() + " " + decoded.string() + " 120") +
                            "\nclient=$?\n"
                            "kill -INT $serve; wait $serve; served=$?\n"

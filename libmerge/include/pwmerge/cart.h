@@ -12,7 +12,9 @@
 // References: Choi et al., "Revisiting Weight Averaging for Model Merging" (arXiv 2412.12153);
 // apanariello4/core-space-merging task_merger.py (get_cart_delta_w).
 //
-// Contract: deterministic (thin_svd of nonlinear_operators.h); inputs one shape (asserted).
+// Contract: deterministic (thin_svd of nonlinear_operators.h); inputs one shape (asserted). Cores
+// left as their factors (MethodInfo::cores_from_factors) are formed twice, for the average and
+// for each deviation, and never held together; the bits are the held cores'.
 #pragma once
 
 #include <pwmerge/operators.h>
