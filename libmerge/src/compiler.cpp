@@ -311,11 +311,10 @@ class Compilation {
 
   // A concatenation merge without truncation: the same bytes, straight from the experts' files.
   ModuleResult concatenated_factors(const BankModule& module) const {
-    std::vector<double> lambdas;
-    for (const auto& v : variants_) lambdas.push_back(v.lambda);
     const std::int64_t rank = planned_rank(module, request_, options_);
     ModuleResult r;
-    r.factors = detail::concatenated_adapter_factors(*request_.bank, module, *concatenation_, lambdas);
+    // One pair per lambda, in the variants' order (they are made from request_.lambdas).
+    r.factors = detail::concatenated_adapter_factors(*request_.bank, module, *concatenation_, request_.lambdas);
     // Merge::rank() and the coefficients disagreeing is a bug in the method.
     PWM_ASSERT(r.factors.front().first.size + r.factors.front().second.size ==
                static_cast<std::uint64_t>(rank) * (module.rows + module.cols) * sizeof(float));

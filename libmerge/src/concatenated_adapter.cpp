@@ -1,6 +1,7 @@
 #include "concatenated_adapter.h"
 
 #include <pwmerge/error.h>
+#include <pwmerge/static_merge.h>
 
 #include <algorithm>
 
@@ -18,9 +19,8 @@ std::vector<FactorBytes> concatenated_adapter_factors(const ExpertBank& bank, co
   // fan_in_fan_out base weight is stored [in, out], so there in = rows.
   const std::size_t in = module.fan_in_fan_out ? module.rows : module.cols;
   const std::size_t out = module.fan_in_fan_out ? module.cols : module.rows;
-  std::size_t rank = 0;
-  for (const auto& entry : module.entries)
-    if (coefficients[entry.expert] != 0.0) rank += entry.lora->rank();
+  const std::size_t rank = weighted_factor_rank(module, coefficients);
+  const bool scale_a = module.fan_in_fan_out;  // B_t = s_t lora_A^T there: the scale goes on lora_A
 
   std::vector<FactorBytes> result;
   for (std::size_t v = 0; v < lambdas.size(); ++v) result.emplace_back(Buffer(rank * in * sizeof(float)), Buffer(out * rank * sizeof(float)));
@@ -33,7 +33,6 @@ std::vector<FactorBytes> concatenated_adapter_factors(const ExpertBank& bank, co
     // The general route's operands: load() folds scale_t into B_t, weighted_factor_sum
     // multiplies by c_t, the compiler by lambda; each a separate product in double.
     const auto scaled = [&](double x, double lambda) { return static_cast<float>(lambda * (c * (entry.scale * x))); };
-    const bool scale_a = module.fan_in_fan_out;
 
     values.resize(r * in);
     bank.read_stored(entry, ExpertBank::Factor::kLoraA, values);

@@ -34,8 +34,9 @@ Products products_of(const std::vector<Eigen::MatrixXd>& tensors) {
 // From the cores' factors M_t = P_t Q_t, without forming a core: <M_i, M_j> = tr(Q_i^T P_i^T
 // P_j Q_j) is the sum of the entries of (P_i^T P_j) o (Q_i Q_j^T), the (i, j) blocks of the
 // Grams G_P = P^T P and G_Q = Q Q^T of the stacked factors. Two R x R Grams (4 R^3 flops)
-// instead of K^2 / 2 passes over R x R cores (K^4 r^2 / 2 memory reads: half an hour per
-// module at K = 144). The same quantities to rounding, not bit for bit.
+// instead of K^2 / 2 pairwise passes over R x R cores (about K^4 r^2 entries read; a 144-expert
+// bank had not finished in 13 minutes that way, against 179 s now). The same quantities to
+// rounding, not bit for bit.
 Products products_of(const std::vector<LowRankUpdate>& factors) {
   const std::size_t k = factors.size();
   std::vector<Eigen::Index> at(k + 1, 0);
@@ -66,6 +67,7 @@ template <typename Matrices>
 Eigen::MatrixXd model_stock_of(const Products& p, Matrices& matrices, std::string_view module, Json* diagnostics) {
   const std::string name(module);
   const std::size_t count = p.norms.size();
+  PWM_ASSERT(matrices.size() == count);
   for (std::size_t i = 0; i < count; ++i)
     if (p.norms[i] == 0)
       throw_tensor_error(ErrorCategory::kUnsupported, "", name,

@@ -174,7 +174,7 @@ TEST(ConcatenatedAdapter, CompilerOutputEqualsTheGeneralRouteByteForByte) {
         EXPECT_EQ(read_file(outs[0] + "/" + rel), read_file(outs[1] + "/" + rel)) << rel;
         ++compared;
       }
-      EXPECT_GE(compared, 6u);  // two lambdas: weights, config, README each; and the manifest
+      EXPECT_EQ(compared, 8u);  // per lambda: weights, adapter_config.json, model card, manifest
     }
   }
 }

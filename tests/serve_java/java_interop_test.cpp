@@ -121,6 +121,11 @@ std::string in_namespace(const std::string& body) {
   return "set -u\nexec unshare -n bash -c '\nip link set lo up || exit 90\n" + body + "'\n";
 }
 
+// Waits (up to 30 s) until the serve writing `err` has subscribed.
+std::string wait_for_serving(const fs::path& err) {
+  return "for i in $(seq 600); do grep -q \"pwmerge: serving\" " + err.string() + " && break; sleep 0.05; done\n";
+}
+
 std::string start_hub(const fs::path& dir) {
   return std::string(PWMERGE_JAVA) + " -cp " + PWMERGE_LCM_JAR + " lcm.lcm.TCPService 7700 >" + (dir / "hub.log").string() +
          " 2>&1 &\nhub=$!\n"
@@ -136,8 +141,7 @@ TEST_F(JavaInterop, DecisionsThroughLcmsTcpqHubEqualRoute) {
                            // The client republishes an unanswered context every second: started
                            // before serve subscribes (a slow, sanitized start), it would only queue
                            // duplicates for serve to answer.
-                           "for i in $(seq 600); do grep -q \"pwmerge: serving\" " + (dir() / "serve.err").string() +
-                           " && break; sleep 0.05; done\n" +
+                           wait_for_serving(dir() / "serve.err") +
                            java("route tcpq://127.0.0.1:7700 " + contexts() + " " + decoded.string() + " 120") +
                            "\nclient=$?\n"
                            "kill -INT $serve; wait $serve; served=$?\n"
@@ -159,7 +163,7 @@ TEST_F(JavaInterop, LcmLogplayerReplaysAJavaWrittenContextLogIntoTheServiceThrou
   const std::string body = start_hub(dir()) + std::string(PWMERGE_CLI_PATH) + " serve --experts-dir " + bank() +
                            "/experts --lcm-url tcpq://127.0.0.1:7700 --decision-url file://" + out.string() +
                            "?mode=w --max-messages " + std::to_string(kEpisodes) + " 2>" + err.string() + " &\nserve=$!\n" +
-                           "for i in $(seq 600); do grep -q \"pwmerge: serving\" " + err.string() + " && break; sleep 0.05; done\n" +
+                           wait_for_serving(err) +
                            "sleep 0.5\nlcm-logplayer --speed=1000 --lcm-url=tcpq://127.0.0.1:7700 " + in.string() + "\n" +
                            "(sleep 60; kill -9 $serve) 2>/dev/null &\nwatchdog=$!\n"
                            "wait $serve; echo serve=$?\nkill $watchdog 2>/dev/null\nkill $hub; wait $hub\nexit 0\n";
@@ -174,7 +178,7 @@ TEST_F(JavaInterop, ServeStopsWithAClearErrorWhenTheHubDies) {
   const fs::path err = dir() / "orphan.err";
   const std::string body = start_hub(dir()) + std::string(PWMERGE_CLI_PATH) + " serve --experts-dir " + bank() +
                            "/experts --lcm-url tcpq://127.0.0.1:7700 2>" + err.string() + " &\nserve=$!\n" +
-                           "for i in $(seq 600); do grep -q \"pwmerge: serving\" " + err.string() + " && break; sleep 0.05; done\n" +
+                           wait_for_serving(err) +
                            "kill -9 $hub; wait $hub\n"
                            "(sleep 60; kill -9 $serve) 2>/dev/null &\nwatchdog=$!\n"
                            "wait $serve; echo serve=$?\nkill $watchdog 2>/dev/null\n";

@@ -9,7 +9,7 @@
 // factors M_t = P_t Q_t: <M_i, M_j> is the sum of the entries of (P_i^T P_j) o (Q_i Q_j^T), read
 // off two R x R Grams of the stacked factors, and the mean sums the cores formed one at a time,
 // so no core is held and the cost grows as R^3, not as the K^2 / 2 passes over K cores the
-// entrywise products take (about K^4 r^2 / 2). Departure from mergekit (model_stock.py): mergekit divides
+// entrywise products take (about K^4 r^2 entries read). Departure from mergekit (model_stock.py): mergekit divides
 // by max(||M_i|| ||M_j||, 1e-6), which shrinks c toward 0 whenever the product of two norms is
 // below 1e-6 — common for LoRA updates of a single module — so pwmerge uses the exact cosine.
 // Refused, naming the module: fewer than two experts adapting it, an expert whose update is 0
